@@ -34,7 +34,7 @@ GRID_MAX = 3000  # beyond this the geodesic passes too close to the lock to be r
 
 def closest_approach(gimbal: Gimbal, seg: SlerpSegment) -> float:
     """The smallest singularity margin [rad] of any orientation on the geodesic `seg` (exact to
-    round-off, also within 1e-10 rad of the lock)."""
+    round-off, also within 1e-10 rad of the lock and at margins near 90 deg)."""
     a1 = gimbal.axes[0]
     v0 = inner_axis(gimbal, seg.q0)
     phi = seg.angle
@@ -52,6 +52,12 @@ def closest_approach(gimbal: Gimbal, seg: SlerpSegment) -> float:
     u = [0.0, phi, math.pi]  # the ends, and tan(u/2) = inf
     for r in _real_roots(quartic):
         u.append(2.0 * math.atan(r) % (2.0 * math.pi))
+    # Far from the lock |p| is ~1 and flat, so its stationary points are found only to ~1e-9 rad;
+    # there a1 . v = c0 + c1 cos u + c2 sin u is the accurate one (|p|^2 + (a1 . v)^2 = 1): its
+    # extremes are at u = atan2(c2, c1) and that plus pi.
+    c = basis @ a1
+    peak = math.atan2(c[2], c[1]) % (2.0 * math.pi)
+    u.extend((peak, (peak + math.pi) % (2.0 * math.pi)))
     u = np.array([x for x in u if 0.0 <= x <= phi])
     trig = np.stack((np.ones_like(u), np.cos(u), np.sin(u)))  # (3, U)
     across = np.linalg.norm(trig.T @ P, axis=1)

@@ -382,6 +382,7 @@ def test_split_window_is_where_the_split_costs_the_tolerance():
 @settings(max_examples=60, deadline=None)
 @given(st.sampled_from(range(4)), st.lists(st.floats(-3.1, 3.1), min_size=6, max_size=6))
 @example(2, [0.0, 5.960464477539063e-08, 0.0, 1.0, 1e-10, 3.0])  # closest inside, 1e-10 rad from the lock
+@example(0, [5.960464477539063e-08, 0.0, 0.0, 0.0, 0.0, 1.0])  # an arc at 90 deg margin throughout
 def test_closest_approach_of_the_geodesic_is_exact(k, angles):
     g = _lock_gimbals()[k]
     seg = SlerpSegment(g.forward(np.array(angles[:3])), g.forward(np.array(angles[3:])))
