@@ -4,13 +4,11 @@ from __future__ import annotations
 
 import subprocess
 import sys
-from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
 import pytest
 from dynamixel_sdk import COMM_RX_CORRUPT, COMM_RX_TIMEOUT, COMM_SUCCESS, PacketHandler
-from dynamixel_sdk import PortHandler as SDKPortHandler
 
 from controller.config import load_rig
 from controller.rotation import angle_between
@@ -21,38 +19,17 @@ from sim.emulator import Emulator
 PRESENT, TORQUE, ID, BAUD, MODE = 132, 64, 7, 8, 11
 
 
-class PortHandler(SDKPortHandler):
-    """dynamixel-sdk's PortHandler, waiting ``patience_ms`` for a status packet instead of its
-    34 ms: the emulator shares a busy machine's CPU with the test (bytes and SDK code unchanged)."""
-
-    patience_ms = 2000.0
-
-    def setPacketTimeout(self, packet_length):  # noqa: N802 (SDK name)
-        self.packet_start_time = self.getCurrentTime()
-        self.packet_timeout = self.tx_time_per_byte * packet_length + self.patience_ms
-
-
-@contextmanager
-def briefly(port, ms: float = 50.0):
-    """For calls that must get no answer: wait ``ms`` only (the next call flushes a late one)."""
-    port.patience_ms = ms
-    try:
-        yield
-    finally:
-        port.patience_ms = PortHandler.patience_ms
-
-
 @pytest.fixture
 def camera(project_root):
     return load_rig(project_root / "config" / "camera_gimbal.toml")
 
 
 @pytest.fixture
-def desk(camera):
+def desk(camera, sdk_port):
     clock = WallClock()
     d = Desk.factory(camera, clock=clock, mount_ticks=[3000, 300, 1900], mount_sign=[1, -1, 1])
     emu = Emulator([], clock, plant=d.plant, check_baud=True)
-    port = PortHandler(emu.start())
+    port = sdk_port(emu.start())
     d.bind(emu)
     assert port.openPort() and port.setBaudRate(57600)
     yield d, emu, port, PacketHandler(2.0)
@@ -64,7 +41,7 @@ def desk(camera):
 def test_factory_servos_wait_on_the_desk_at_id_1_and_57600(desk):
     d, emu, port, ph = desk
     assert d.connected() == []
-    with briefly(port):
+    with port.briefly():
         assert ph.ping(port, 1)[1] == COMM_RX_TIMEOUT
     assert d.command("connect roll") == "connected: roll"
     assert ph.ping(port, 1)[:2] == (1020, COMM_SUCCESS)
@@ -108,13 +85,13 @@ def _serve(project_root, *args):
                             stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
 
 
-def test_command_line_desk_plugs_servos_in_from_stdin(project_root):
+def test_command_line_desk_plugs_servos_in_from_stdin(project_root, sdk_port):
     proc = _serve(project_root, "--config", "config/camera_gimbal.toml", "--factory", "--mount-ticks", "10", "20", "30")
     try:
-        port = PortHandler(proc.stdout.readline().strip())
+        port = sdk_port(proc.stdout.readline().strip())
         assert port.openPort() and port.setBaudRate(57600)
         ph = PacketHandler(2.0)
-        with briefly(port):
+        with port.briefly():
             assert ph.ping(port, 1)[1] == COMM_RX_TIMEOUT
         proc.stdin.write("connect pitch\n")
         proc.stdin.flush()
@@ -126,10 +103,10 @@ def test_command_line_desk_plugs_servos_in_from_stdin(project_root):
         assert proc.wait(timeout=20) == 0
 
 
-def test_command_line_serves_one_servo_alone(project_root):
+def test_command_line_serves_one_servo_alone(project_root, sdk_port):
     proc = _serve(project_root, "--servo", "XL430-W250", "--id", "7", "--baudrate", "115200")
     try:
-        port = PortHandler(proc.stdout.readline().strip())
+        port = sdk_port(proc.stdout.readline().strip())
         assert port.openPort() and port.setBaudRate(115200)
         assert PacketHandler(2.0).ping(port, 7)[:2] == (1060, COMM_SUCCESS)
         port.closePort()
@@ -150,7 +127,7 @@ def test_command_line_refuses_bad_desks(project_root, args, message):
     assert proc.returncode == 2 and message in proc.stderr and proc.stdout == ""
 
 
-def test_gimbal_sim_serves_a_desk_and_refuses_bad_desk_options(project_root, tmp_path):
+def test_gimbal_sim_serves_a_desk_and_refuses_bad_desk_options(project_root, tmp_path, sdk_port):
     link = tmp_path / "desk"
     gimbal = Path(sys.executable).with_name("gimbal")          # the console script beside this Python
     assert gimbal.exists(), f"no gimbal console script at {gimbal} (make venv)"
@@ -160,7 +137,7 @@ def test_gimbal_sim_serves_a_desk_and_refuses_bad_desk_options(project_root, tmp
     try:
         path = proc.stdout.readline().strip()
         assert link.is_symlink() and str(link.resolve()) == path
-        port = PortHandler(str(link))
+        port = sdk_port(str(link))
         assert port.openPort() and port.setBaudRate(115200)
         assert PacketHandler(2.0).ping(port, 7)[:2] == (1060, COMM_SUCCESS)
         port.closePort()

@@ -6,12 +6,10 @@ from __future__ import annotations
 
 import os
 import random
-from contextlib import contextmanager
 
 import pytest
 import serial
 from dynamixel_sdk import COMM_RX_CORRUPT, COMM_RX_TIMEOUT, COMM_SUCCESS, PacketHandler
-from dynamixel_sdk import PortHandler as SDKPortHandler
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -25,27 +23,6 @@ ID, BAUD, OPERATING_MODE, DRIVE_MODE, PROTOCOL_TYPE, HOMING = 7, 8, 11, 10, 13, 
 MIN_LIMIT, MAX_LIMIT, TORQUE, LED, STATUS_RETURN, PRESENT = 52, 48, 64, 65, 68, 132
 
 
-class PortHandler(SDKPortHandler):
-    """dynamixel-sdk's PortHandler, waiting ``patience_ms`` for a status packet instead of its
-    34 ms: the emulator shares a busy machine's CPU with the test (bytes and SDK code unchanged)."""
-
-    patience_ms = 2000.0
-
-    def setPacketTimeout(self, packet_length):  # noqa: N802 (SDK name)
-        self.packet_start_time = self.getCurrentTime()
-        self.packet_timeout = self.tx_time_per_byte * packet_length + self.patience_ms
-
-
-@contextmanager
-def briefly(port, ms: float = 50.0):
-    """For calls that must get no answer: wait ``ms`` only (the next call flushes a late one)."""
-    port.patience_ms = ms
-    try:
-        yield
-    finally:
-        port.patience_ms = PortHandler.patience_ms
-
-
 def servo_at(servo_id: int, baud_register: int, model: str = "XM430-W350", protocol: int = 2) -> Servo:
     s = Servo(servo_id, model)
     s.set("Baud Rate", baud_register)
@@ -54,10 +31,10 @@ def servo_at(servo_id: int, baud_register: int, model: str = "XM430-W350", proto
 
 
 @pytest.fixture
-def bus():
+def bus(sdk_port):
     """An emulator that checks line speeds, and the SDK's port and Protocol 2.0 handler on it."""
     emu = Emulator([], VirtualClock(), check_baud=True)
-    port = PortHandler(emu.start())
+    port = sdk_port(emu.start())
     assert port.openPort()
     yield emu, port, PacketHandler(2.0)
     port.closePort()
@@ -83,12 +60,12 @@ def test_a_servo_answers_only_at_its_own_speed(bus):
     emu.attach(servo_at(2, 3))                           # 1 Mbit/s
     assert port.setBaudRate(57600)
     assert ph.ping(port, 1)[1] == COMM_SUCCESS
-    with briefly(port):
+    with port.briefly():
         assert ph.ping(port, 2)[1] == COMM_RX_TIMEOUT
     assert ph.write1ByteTxOnly(port, P.BROADCAST_ID, LED, 1) == COMM_SUCCESS
     assert ph.ping(port, 1)[1] == COMM_SUCCESS        # served in order: the write went first
     assert port.setBaudRate(1_000_000)
-    with briefly(port):
+    with port.briefly():
         assert ph.ping(port, 1)[1] == COMM_RX_TIMEOUT
     assert ph.ping(port, 2)[1] == COMM_SUCCESS
     assert (emu.servo(1).get("LED"), emu.servo(2).get("LED")) == (1, 0)   # only servo 1 heard it
@@ -113,11 +90,11 @@ def test_new_id_and_baud_rate_take_effect_after_the_reply(bus):
     emu.attach(servo_at(1, 1))
     assert port.setBaudRate(57600)
     assert ph.write1ByteTxRx(port, 1, ID, 5) == (COMM_SUCCESS, 0)    # answered as id 1
-    with briefly(port):
+    with port.briefly():
         assert ph.ping(port, 1)[1] == COMM_RX_TIMEOUT
     assert ph.ping(port, 5)[1] == COMM_SUCCESS
     assert ph.write1ByteTxRx(port, 5, BAUD, 3) == (COMM_SUCCESS, 0)  # answered at 57600
-    with briefly(port):
+    with port.briefly():
         assert ph.ping(port, 5)[1] == COMM_RX_TIMEOUT
     assert port.setBaudRate(1_000_000)
     assert ph.ping(port, 5)[:2] == (1020, COMM_SUCCESS)
@@ -165,11 +142,11 @@ def test_eeprom_persists_across_reboot_and_is_locked_while_torque_is_on(bus):
         write = ph.write1ByteTxRx if size == 1 else ph.write4ByteTxRx
         assert write(port, 1, address, value) == (COMM_SUCCESS, 0)
     assert ph.write1ByteTxRx(port, 1, STATUS_RETURN, 1) == (COMM_SUCCESS, 0)
-    with briefly(port):
+    with port.briefly():
         assert ph.write1ByteTxRx(port, 1, TORQUE, 1)[0] == COMM_RX_TIMEOUT        # level 1: reads only
     assert ph.read1ByteTxRx(port, 1, TORQUE)[0] == 1
     # torque on: every EEPROM write is refused with the Access error, and changes nothing
-    with briefly(port):
+    with port.briefly():
         assert ph.write1ByteTxRx(port, 1, STATUS_RETURN, 2)[0] == COMM_RX_TIMEOUT
     assert ph.write1ByteTxRx(port, 1, ID, 9) == (COMM_SUCCESS, P.ACCESS_ERROR)
     assert ph.write1ByteTxRx(port, 1, BAUD, 1) == (COMM_SUCCESS, P.ACCESS_ERROR)
@@ -187,7 +164,7 @@ def test_a_servo_plugged_in_powers_up_and_one_pulled_out_is_gone(bus):
     assert port.setBaudRate(1_000_000)
     assert ph.write1ByteTxRx(port, 4, TORQUE, 1) == (COMM_SUCCESS, 0)
     assert emu.detach(4) is s
-    with briefly(port):
+    with port.briefly():
         assert ph.ping(port, 4)[1] == COMM_RX_TIMEOUT
     with pytest.raises(KeyError):
         emu.detach(4)
@@ -206,9 +183,9 @@ def test_protocol_1_servos_share_the_bus_and_switch_to_protocol_2(bus):
     ph1 = PacketHandler(1.0)
     assert port.setBaudRate(115200)
     assert ph1.ping(port, 9)[:2] == (1060, COMM_SUCCESS)
-    with briefly(port):
+    with port.briefly():
         assert ph1.ping(port, 1)[1] == COMM_RX_TIMEOUT                  # a 2.0 servo ignores 1.0
-    with briefly(port):
+    with port.briefly():
         assert ph.ping(port, 9)[1] == COMM_RX_TIMEOUT                   # and a 1.0 servo ignores 2.0
     assert ph.ping(port, 1)[1] == COMM_SUCCESS
     assert ph1.read1ByteTxRx(port, 9, 6) == (52, COMM_SUCCESS, 0)   # Firmware Version, 2.0 address
@@ -216,7 +193,7 @@ def test_protocol_1_servos_share_the_bus_and_switch_to_protocol_2(bus):
     assert ph1.write1ByteTxRx(port, 9, ID, 3)[1] & 0x08             # EEPROM locked: the Range bit
     assert ph1.write1ByteTxRx(port, 9, TORQUE, 0) == (COMM_SUCCESS, 0)
     assert ph1.write1ByteTxRx(port, 9, PROTOCOL_TYPE, 2) == (COMM_SUCCESS, 0)
-    with briefly(port):
+    with port.briefly():
         assert ph1.ping(port, 9)[1] == COMM_RX_TIMEOUT
     assert ph.ping(port, 9)[:2] == (1060, COMM_SUCCESS)
 

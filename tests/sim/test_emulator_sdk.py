@@ -9,7 +9,7 @@ import time
 
 import pytest
 from dynamixel_sdk import (COMM_RX_CORRUPT, COMM_RX_TIMEOUT, COMM_SUCCESS, GroupBulkRead, GroupBulkWrite,
-                           GroupSyncRead, GroupSyncWrite, PacketHandler, PortHandler)
+                           GroupSyncRead, GroupSyncWrite, PacketHandler)
 
 from sim import protocol as P
 from sim.clock import VirtualClock
@@ -20,11 +20,11 @@ GOAL, PRESENT, TORQUE, HOMING, LED = 116, 132, 64, 20, 65
 
 
 @pytest.fixture
-def rig():
+def rig(sdk_port):
     servos = [Servo(1), Servo(2), Servo(3, "XL430-W250")]
     emu = Emulator(servos, VirtualClock())
     port_path = emu.start()
-    port = PortHandler(port_path)
+    port = sdk_port(port_path)
     assert port.openPort() and port.setBaudRate(1_000_000)
     ph = PacketHandler(2.0)
     yield emu, port, ph
@@ -32,22 +32,28 @@ def rig():
     emu.stop()
 
 
-def raw_reply(port, packet: bytes, wait_s: float = 0.05) -> bytes:
-    """Send bytes as they are and collect what comes back (SDK port, no SDK framing)."""
+def raw_reply(port, packet: bytes, wait_s: float = 0.05, patience_s: float = 2.0) -> bytes:
+    """Send bytes as they are and collect what comes back (SDK port, no SDK framing): silence for
+    ``wait_s``, or a reply waited for up to ``patience_s`` until its length field is complete."""
     port.clearPort()
     port.writePort(list(packet))
-    deadline = time.monotonic() + wait_s
+    start = time.monotonic()
     got = b""
-    while time.monotonic() < deadline:
+    while True:
         got += bytes(port.readPort(256))
-    return got
+        elapsed = time.monotonic() - start
+        if len(got) >= 7 and len(got) >= 7 + int.from_bytes(got[5:7], "little"):
+            return got
+        if (not got and elapsed > wait_s) or elapsed > patience_s:
+            return got
 
 
 def test_ping_read_write_unicast(rig):
     emu, port, ph = rig
     assert ph.ping(port, 1) == (1020, COMM_SUCCESS, 0)
     assert ph.ping(port, 3) == (1060, COMM_SUCCESS, 0)
-    assert ph.ping(port, 9)[1] == COMM_RX_TIMEOUT
+    with port.briefly():
+        assert ph.ping(port, 9)[1] == COMM_RX_TIMEOUT
     assert ph.read4ByteTxRx(port, 1, PRESENT) == (2048, COMM_SUCCESS, 0)
     assert ph.write1ByteTxRx(port, 1, TORQUE, 1) == (COMM_SUCCESS, 0)
     assert ph.write4ByteTxRx(port, 1, GOAL, 3000) == (COMM_SUCCESS, 0)
@@ -138,15 +144,18 @@ def test_status_return_levels(rig):
     emu, port, ph = rig
     assert ph.write1ByteTxRx(port, 1, 68, 1) == (COMM_SUCCESS, 0)   # answered at the old level
     # level 1: Read and Ping answer, Write does not
-    assert ph.write1ByteTxRx(port, 1, LED, 1)[0] == COMM_RX_TIMEOUT
+    with port.briefly():
+        assert ph.write1ByteTxRx(port, 1, LED, 1)[0] == COMM_RX_TIMEOUT
     assert ph.read1ByteTxRx(port, 1, LED) == (1, COMM_SUCCESS, 0)
     assert ph.write1ByteTxOnly(port, 1, 68, 0) == COMM_SUCCESS
     # level 0: only Ping
-    assert ph.read1ByteTxRx(port, 1, LED)[1] == COMM_RX_TIMEOUT
+    with port.briefly():
+        assert ph.read1ByteTxRx(port, 1, LED)[1] == COMM_RX_TIMEOUT
     assert ph.ping(port, 1)[1] == COMM_SUCCESS
     reader = GroupSyncRead(port, ph, LED, 1)
     reader.addParam(1)
-    assert reader.txRxPacket() == COMM_RX_TIMEOUT
+    with port.briefly():
+        assert reader.txRxPacket() == COMM_RX_TIMEOUT
 
 
 def test_bad_crc_instruction_is_ignored(rig):
@@ -164,14 +173,17 @@ def test_injected_faults_reach_the_sdk(rig):
     assert ph.read4ByteTxRx(port, 1, PRESENT)[1] == COMM_RX_CORRUPT
     assert ph.read4ByteTxRx(port, 1, PRESENT)[1] == COMM_SUCCESS
     emu.drop_replies(2)
-    assert ph.ping(port, 2)[1] == COMM_RX_TIMEOUT
+    with port.briefly():
+        assert ph.ping(port, 2)[1] == COMM_RX_TIMEOUT
     assert ph.ping(port, 2)[1] == COMM_SUCCESS
-    emu.delay_replies(2, 0.2)                          # beyond the SDK's 34 ms timeout
-    assert ph.ping(port, 2)[1] == COMM_RX_TIMEOUT
+    emu.delay_replies(2, 0.2)
+    with port.briefly(50.0):                           # the SDK's own 34 ms, give or take
+        assert ph.ping(port, 2)[1] == COMM_RX_TIMEOUT
     time.sleep(0.25)
     assert ph.ping(port, 2) == (1020, COMM_SUCCESS, 0)   # the late reply was flushed, not taken
     emu.silence(3)
-    assert ph.ping(port, 3)[1] == COMM_RX_TIMEOUT
+    with port.briefly():
+        assert ph.ping(port, 3)[1] == COMM_RX_TIMEOUT
     assert ph.write1ByteTxOnly(port, 3, LED, 1) == COMM_SUCCESS
     assert ph.ping(port, 1)[1] == COMM_SUCCESS       # a round trip: the write has been served
     emu.silence(3, False)
@@ -187,14 +199,16 @@ def test_injected_faults_reach_the_sdk(rig):
     emu.corrupt_crc(2)
     assert reader.fastSyncRead() == COMM_RX_CORRUPT
     emu.drop_replies(2)
-    assert reader.fastSyncRead() != COMM_SUCCESS     # the chain breaks at servo 2
+    with port.briefly():
+        assert reader.fastSyncRead() != COMM_SUCCESS  # the chain breaks at servo 2
 
 
 def test_stuffing_both_ways(rig):
     emu, port, ph = rig
     # dynamixel-sdk sends FF FF FD FF unstuffed: the emulator, like a receiver that resyncs on
     # headers, drops that packet
-    assert ph.write4ByteTxRx(port, 1, HOMING, -131073 & 0xFFFFFFFF)[0] == COMM_RX_TIMEOUT
+    with port.briefly():
+        assert ph.write4ByteTxRx(port, 1, HOMING, -131073 & 0xFFFFFFFF)[0] == COMM_RX_TIMEOUT
     assert emu.servo(1).get("Homing Offset") == 0 and emu.rejected_packets == 1
     # the same write stuffed as the e-manual says is accepted
     reply = raw_reply(port, P.build_packet(1, P.WRITE, bytes([HOMING, 0]) + (-131073).to_bytes(4, "little", signed=True)))
@@ -206,10 +220,10 @@ def test_stuffing_both_ways(rig):
     assert ph.read4ByteTxRx(port, 1, HOMING) == (-131073 & 0xFFFFFFFF, COMM_SUCCESS, 0)
 
 
-def test_wire_timing_serves_the_same_bytes():
+def test_wire_timing_serves_the_same_bytes(sdk_port):
     servos = [Servo(1), Servo(2)]
     with Emulator(servos, VirtualClock(), baudrate=57600, wire_timing=True) as emu:
-        port = PortHandler(emu.port)
+        port = sdk_port(emu.port)
         assert port.openPort() and port.setBaudRate(57600)
         ph = PacketHandler(2.0)
         ph.write1ByteTxRx(port, 1, 9, 0)
@@ -221,13 +235,13 @@ def test_wire_timing_serves_the_same_bytes():
         port.closePort()
 
 
-def test_command_line_serves_the_config_and_exits_cleanly(project_root):
+def test_command_line_serves_the_config_and_exits_cleanly(project_root, sdk_port):
     proc = subprocess.Popen([sys.executable, "-m", "sim.emulator", "--config", "config/camera_gimbal.toml"],
                             cwd=project_root, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         path = proc.stdout.readline().strip()
         assert os.path.exists(path), path
-        port = PortHandler(path)
+        port = sdk_port(path)
         assert port.openPort()
         ph = PacketHandler(2.0)
         assert [ph.ping(port, i)[:2] for i in (1, 2, 3)] == [(1020, COMM_SUCCESS)] * 3
