@@ -3,6 +3,8 @@
 position, temperature, voltage, errors) and `torque on|off`."""
 from __future__ import annotations
 
+from contextlib import contextmanager
+
 from controller.cli.bringup import add_scan_all_options, cmd_scan_all
 from controller.cli.output import EXIT_OK, Fault
 from controller.cli.runs import bus_fault, command_errors, open_rig
@@ -27,6 +29,20 @@ def register(sub, parents) -> None:
 def _session(cfg, args) -> Session:
     with command_errors(cfg.bus.port):
         return Session(cfg, args.clock)
+
+
+@contextmanager
+def _open_rig(cfg, args, what: str):
+    """The config's rig on its bus for the body; a bus error in it is the fault of `what`."""
+    session = _session(cfg, args)
+    try:
+        rig = open_rig(session)
+        try:
+            yield rig
+        except BusError as exc:
+            raise bus_fault(exc, what) from None
+    finally:
+        session.close()
 
 
 def cmd_scan(args, cfg, out) -> int:
@@ -56,15 +72,8 @@ def cmd_scan(args, cfg, out) -> int:
 
 
 def cmd_status(args, cfg, out) -> int:
-    session = _session(cfg, args)
-    try:
-        rig = open_rig(session)
-        try:
-            rows = rig.status()
-        except BusError as exc:
-            raise bus_fault(exc, "status") from None
-    finally:
-        session.close()
+    with _open_rig(cfg, args, "status") as rig:
+        rows = rig.status()
     head = f"{'id':>3} {'joint':<8} {'model':<12} {'position [deg]':>14} {'temp [C]':>8} {'voltage [V]':>11} torque  errors"
     lines = [head] + [f"{r['id']:>3} {r['joint']:<8} {r['model']:<12} {r['position_deg']:>14.2f} {r['temperature_c']:>8.0f} "
                       f"{r['voltage_v']:>11.1f} {'on ' if r['torque'] else 'off'}     {', '.join(r['errors']) or '-'}" for r in rows]
@@ -73,15 +82,8 @@ def cmd_status(args, cfg, out) -> int:
 
 
 def cmd_torque(args, cfg, out) -> int:
-    session = _session(cfg, args)
-    try:
-        rig = open_rig(session)
-        try:
-            rig.torque(args.state == "on")
-        except BusError as exc:
-            raise bus_fault(exc, f"torque {args.state}") from None
-    finally:
-        session.close()
+    with _open_rig(cfg, args, f"torque {args.state}") as rig:
+        rig.torque(args.state == "on")
     out.result({"torque": args.state, "servos": list(rig.ids), "exit_reason": "done"},
                f"torque {args.state} on servos {', '.join(map(str, rig.ids))}")
     return EXIT_OK
