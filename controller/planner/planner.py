@@ -5,6 +5,7 @@ respect every joint limit and handle the lock (DESIGN.md, "The singularity").
     traj, report = planner.move(start_theta, target_q)          # rest to rest
     traj, report = planner.follow(times, quats, start_theta)    # a log, at the control rate
     traj, report = planner.retarget((theta, theta_dot, theta_ddot), target_q)
+    plan = planner.online().to_orientation(state, target_q)     # live: re-plan every tick
 
 Joint angles rad (outer joint first), quaternions (w, x, y, z) payload -> base, seconds.
 Every trajectory is sampled at 1 kHz and slowed uniformly until no velocity, acceleration or
@@ -20,7 +21,7 @@ from controller.kinematics import Gimbal
 from controller.planner.follow import follow
 from controller.planner.limits import Limits
 from controller.planner.move import plan_move
-from controller.planner.online import retarget
+from controller.planner.online import OnlinePlanner, retarget
 from controller.planner.transitions import joint_move
 
 __all__ = ["Planner"]
@@ -109,9 +110,16 @@ class Planner:
     def retarget(self, state, target_q):
         """From a moving state (theta, theta_dot, theta_ddot) (each (3,) rad, rad/s, rad/s^2) to rest
         at target_q (4,): continuous in position, velocity and acceleration, time-optimal under
-        the velocity/acceleration/jerk limits (ruckig), end solution chosen for time.
+        the velocity/acceleration/jerk limits (ruckig), end solution chosen for time; the online
+        planner's plan sampled at 1 kHz. Raises UnreachableError naming the joint for a target
+        outside the limits or a state that cannot stop before a stop.
         Returns (JointTrajectory, PlanReport); see controller.planner.online."""
         return retarget(self, state, target_q)
+
+    def online(self) -> OnlinePlanner:
+        """The online planner for live targets (controller.planner.online.OnlinePlanner): build it
+        once, then re-plan from the commanded state every tick the target changes."""
+        return OnlinePlanner(self)
 
     def joint_move(self, start_theta, end_theta, end_theta_dot=None, end_theta_ddot=None):
         """A straight jerk-limited joint move from rest at start_theta (3,) rad to the joint state
