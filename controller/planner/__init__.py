@@ -1,9 +1,11 @@
-"""Joint trajectories under limits: free moves, followed logs and retargets (DESIGN.md, "The
+"""Joint trajectories under limits: free moves, followed logs, retargets and live re-plans (DESIGN.md, "The
 singularity"). The package's public names; the work is in its modules."""
 from controller.kinematics import UnreachableError
 from controller.planner.joint_trajectory import JointTrajectory
 from controller.planner.limits import Limits
+from controller.planner.online import JointState, OnlinePlan, OnlinePlanner
 from controller.planner.planner import Planner
 from controller.planner.report import BoundWindow, PlanReport
 
-__all__ = ["Planner", "Limits", "JointTrajectory", "PlanReport", "BoundWindow", "UnreachableError"]
+__all__ = ["Planner", "Limits", "JointTrajectory", "PlanReport", "BoundWindow", "UnreachableError", "JointState",
+           "OnlinePlan", "OnlinePlanner"]

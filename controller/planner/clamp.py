@@ -21,7 +21,7 @@ import numpy as np
 from controller.planner.limits import Limits
 from controller.planner.pose import Pose, cross, dot, rotate
 
-__all__ = ["clamp_target", "reachable_solution", "qmul", "qconj", "qrotate", "qangle", "TIE_RAD"]
+__all__ = ["TargetClamp", "qmul", "qconj", "qrotate", "qangle", "TIE_RAD"]
 
 TWO_PI = 2.0 * math.pi
 TIE_RAD = 1e-9  # pointing or roll errors closer than this are equal
@@ -65,40 +65,20 @@ def _vangle(a, b) -> float:
 # --- is it reachable? -------------------------------------------------------------------------------
 
 
-def _inside(x: float, lo: float, hi: float, ref: float):
-    """The value congruent to x (mod 2 pi) inside [lo, hi] (+- round-off) nearest ref, or None."""
-    k_lo = math.ceil((lo - _TOL - x) / TWO_PI)
-    k_hi = math.floor((hi + _TOL - x) / TWO_PI)
-    if k_lo > k_hi:
-        return None
-    k = min(max(round((ref - x) / TWO_PI), k_lo), k_hi)
-    return min(max(x + TWO_PI * k, lo), hi)
-
-
 def _fit(theta, lo, hi, ref):
+    """Each joint's value congruent to theta (mod 2 pi) inside [lo, hi] (+- round-off) nearest
+    ref, or None when some joint has none."""
     out = []
-    for j in range(3):
-        x = _inside(theta[j], lo[j], hi[j], ref[j])
-        if x is None:
+    for j in (0, 1, 2):
+        x = theta[j]
+        k_lo = math.ceil((lo[j] - _TOL - x) / TWO_PI)
+        k_hi = math.floor((hi[j] + _TOL - x) / TWO_PI)
+        if k_lo > k_hi:
             return None
-        out.append(x)
+        k = round((ref[j] - x) / TWO_PI)
+        x += TWO_PI * (k_lo if k < k_lo else (k_hi if k > k_hi else k))
+        out.append(lo[j] if x < lo[j] else (hi[j] if x > hi[j] else x))
     return out
-
-
-def reachable_solution(pose: Pose, limits: Limits, q, reference, solutions=None):
-    """The joint solution of unit quaternion q (4 floats) inside the limits nearest `reference`
-    (weighted by 1/velocity limit, i.e. in time), or None when neither branch fits.
-    `solutions`: Pose.inverse(q) when the caller has it already."""
-    b0, b1, _, _ = pose.inverse(q) if solutions is None else solutions
-    lo, hi, vel = limits.low.tolist(), limits.high.tolist(), limits.velocity.tolist()
-    best, best_d = None, math.inf
-    for sol in (b0, b1):
-        th = _fit(sol, lo, hi, reference)
-        if th is not None:
-            d = sum(((th[j] - reference[j]) / vel[j]) ** 2 for j in range(3))
-            if d < best_d:
-                best, best_d = th, d
-    return best
 
 
 # --- the closed-form pieces -------------------------------------------------------------------------
@@ -106,29 +86,39 @@ def reachable_solution(pose: Pose, limits: Limits, q, reference, solutions=None)
 
 def _turn_to(axis, v, w) -> float:
     """The angle x about `axis` that brings Rot(axis, x) v closest to w."""
-    return math.atan2(dot(axis, cross(v, w)), dot(v, w) - dot(axis, v) * dot(axis, w))
+    (a0, a1, a2), (v0, v1, v2), (w0, w1, w2) = axis, v, w
+    det = a0 * (v1 * w2 - v2 * w1) + a1 * (v2 * w0 - v0 * w2) + a2 * (v0 * w1 - v1 * w0)  # axis . (v x w)
+    return math.atan2(det, (v0 * w0 + v1 * w1 + v2 * w2) - (a0 * v0 + a1 * v1 + a2 * v2) * (a0 * w0 + a1 * w1 + a2 * w2))
 
 
-def _two_axis(A, B, u, w):
-    """Angles (x, y) with Rot(A, x) Rot(B, y) u = w, or the closest such pointing when none
-    exists (the latitude about A closest to w's): a list of up to two pairs."""
-    # A . Rot(B, y) u = P cos y + Q sin y + R
-    ab, bu = dot(A, B), dot(B, u)
-    P = dot(A, u) - ab * bu
-    Q = dot(A, cross(B, u))
-    R = ab * bu
-    rho = math.hypot(P, Q)
-    if rho < 1e-12:
-        ys = [0.0]  # the latitude does not depend on y
-    else:
-        phi = math.atan2(Q, P)
-        c = (dot(A, w) - R) / rho
-        if abs(c) <= 1.0:
-            dy = math.acos(c)
-            ys = [phi + dy, phi - dy] if dy > 1e-15 else [phi]
+class _TwoAxis:
+    """Rot(A, x) Rot(B, y) u pointed at a direction w: the latitude of the point about A is
+    A . Rot(B, y) u = P cos y + Q sin y + R (fixed by the axes), so y solves one cosine equation
+    and x is the remaining turn about A. Built once per face of the limits."""
+
+    def __init__(self, A, B, u):
+        self.A, self.B, self.u = A, B, u
+        ab, bu = dot(A, B), dot(B, u)
+        P, Q = dot(A, u) - ab * bu, dot(A, cross(B, u))
+        self.R = ab * bu
+        self.rho = math.hypot(P, Q)
+        self.phi = math.atan2(Q, P)
+
+    def solve(self, w):
+        """(up to two (x, y) pairs, exact): the angles putting the point on w, or, when no latitude
+        reaches w's, the pair bringing it closest (exact False)."""
+        exact = False
+        if self.rho < 1e-12:
+            ys = [0.0]  # the latitude does not depend on y
         else:
-            ys = [phi if c > 0 else phi + math.pi]
-    return [(_turn_to(A, rotate(B, y, u), w), y) for y in ys]
+            c = (dot(self.A, w) - self.R) / self.rho
+            if abs(c) <= 1.0:
+                dy = math.acos(c)
+                ys = [self.phi + dy, self.phi - dy] if dy > 1e-15 else [self.phi]
+                exact = True
+            else:
+                ys = [self.phi if c > 0 else self.phi + math.pi]
+        return [(_turn_to(self.A, rotate(self.B, y, self.u), w), y) for y in ys], exact
 
 
 def _two_axis_quat(P, A, mid, B, S, g):
@@ -151,90 +141,6 @@ def _qdot(p, q) -> float:
     return p[0] * q[0] + p[1] * q[1] + p[2] * q[2] + p[3] * q[3]
 
 
-# --- the search -------------------------------------------------------------------------------------
-
-
-def _held(limits: Limits):
-    """The joints that can be held at a stop (range under a whole turn), with their stops."""
-    lo, hi = limits.low.tolist(), limits.high.tolist()
-    return {j: (lo[j], hi[j]) for j in range(3) if hi[j] - lo[j] < TWO_PI - 1e-9}
-
-
-def _faces(pose: Pose, stops, q_t, d):
-    """Joint angles (lists of three, not yet wrapped into the limits) with one joint at a stop and
-    the other two pointing the boresight closest to d (or the orientation closest to q_t)."""
-    a1, a2, a3 = pose.axes
-    m = pose.mount
-    one = (1.0, 0.0, 0.0, 0.0)
-    out = []
-    for j in stops:
-        for L in stops[j]:
-            if d is not None:
-                u0 = pose.boresight_inner
-                if j == 0:
-                    pairs = _two_axis(a2, a3, u0, rotate(a1, -L, d))
-                    out += [[L, x, y] for x, y in pairs]
-                elif j == 1:
-                    pairs = _two_axis(a1, rotate(a2, L, a3), rotate(a2, L, u0), d)
-                    out += [[x, L, y] for x, y in pairs]
-                else:
-                    pairs = _two_axis(a1, a2, rotate(a3, L, u0), d)
-                    out += [[x, y, L] for x, y in pairs]
-            else:
-                if j == 0:
-                    x, y = _two_axis_quat(qaxis(a1, L), a2, one, a3, m, q_t)
-                    out.append([L, x, y])
-                elif j == 1:
-                    x, y = _two_axis_quat(one, a1, qaxis(a2, L), a3, m, q_t)
-                    out.append([x, L, y])
-                else:
-                    x, y = _two_axis_quat(one, a1, one, a2, qmul(qaxis(a3, L), m), q_t)
-                    out.append([x, y, L])
-    return out
-
-
-def _edges_and_corners(pose: Pose, limits: Limits, stops, q_t, d):
-    """Joint angles with two joints at stops and the third at its best angle (or a stop), and the
-    corners with all three at stops."""
-    lo, hi = limits.low.tolist(), limits.high.tolist()
-    out = []
-    for j, k in itertools.combinations(sorted(stops), 2):
-        i = 3 - j - k
-        for Lj, Lk in itertools.product(stops[j], stops[k]):
-            th = [0.0, 0.0, 0.0]
-            th[j], th[k] = Lj, Lk
-            best = _one_axis(pose, th, i, q_t, d)
-            for x in [best] + ([lo[i], hi[i]] if i in stops else []):
-                c = list(th)
-                c[i] = x
-                out.append(c)
-    if len(stops) == 3:
-        out += [list(c) for c in itertools.product(*(stops[j] for j in range(3)))]
-    return out
-
-
-def _one_axis(pose: Pose, th, i: int, q_t, d) -> float:
-    """The best angle of joint i with the other two at th (pointing to d, or nearest to q_t)."""
-    a1, a2, a3 = pose.axes
-    if d is not None:
-        u0 = pose.boresight_inner
-        if i == 0:
-            return _turn_to(a1, rotate(a2, th[1], rotate(a3, th[2], u0)), d)
-        if i == 1:
-            return _turn_to(a2, rotate(a3, th[2], u0), rotate(a1, -th[0], d))
-        return _turn_to(a3, u0, rotate(a2, -th[1], rotate(a1, -th[0], d)))
-    m = pose.mount
-    if i == 0:
-        P, A, S = (1.0, 0.0, 0.0, 0.0), a1, qmul(qmul(qaxis(a2, th[1]), qaxis(a3, th[2])), m)
-    elif i == 1:
-        P, A, S = qaxis(a1, th[0]), a2, qmul(qaxis(a3, th[2]), m)
-    else:
-        P, A, S = qmul(qaxis(a1, th[0]), qaxis(a2, th[1])), a3, m
-    k0 = _qdot(qmul(P, S), q_t)
-    k1 = _qdot(qmul(qmul(P, (0.0,) + tuple(A)), S), q_t)
-    return 2.0 * math.atan2(k1, k0)
-
-
 def _roll_error(q, q_t, p, d) -> float:
     """The turn about the target direction d left between q and q_t once the boresight p of q is
     swung onto d by the shortest arc."""
@@ -246,53 +152,163 @@ def _roll_error(q, q_t, p, d) -> float:
     return qangle(q, q_t)
 
 
-def _score(pose: Pose, candidates, q_t, d, lo, hi, reference):
-    """[pointing or orientation error, None (roll, filled for ties), theta, q, boresight] for each
-    candidate that fits the limits."""
-    out = []
-    for c in candidates:
-        th = _fit(c, lo, hi, reference)
-        if th is None:
-            continue
-        q = pose.forward(th)
+# --- the search -------------------------------------------------------------------------------------
+
+
+class TargetClamp:
+    """Clamps targets for one rig: `pose` (controller.planner.pose.Pose, with its boresight or
+    None), `limits` (controller.planner.limits.Limits), joint `names` for the notes."""
+
+    def __init__(self, pose: Pose, limits: Limits, names=("joint 1", "joint 2", "joint 3")):
+        self.pose, self.names = pose, tuple(names)
+        self.lo, self.hi, self.vel = limits.low.tolist(), limits.high.tolist(), limits.velocity.tolist()
+        # The joints that can be held at a stop: those whose range is under a whole turn.
+        self.stops = {j: (self.lo[j], self.hi[j]) for j in range(3) if self.hi[j] - self.lo[j] < TWO_PI - 1e-9}
+        self._faces = []  # (joint held, its stop, the two-axis problem of the other two)
+        if pose.boresight is not None:
+            a1, a2, a3 = pose.axes
+            u0 = pose.boresight_inner
+            for j, pair in self.stops.items():
+                for L in pair:
+                    if j == 0:  # Rot(a2, y) Rot(a3, z) u0 = Rot(a1, -L) d
+                        face = _TwoAxis(a2, a3, u0)
+                    elif j == 1:  # Rot(a1, x) [Rot(a2, L) a3 turned by z] Rot(a2, L) u0 = d
+                        face = _TwoAxis(a1, rotate(a2, L, a3), rotate(a2, L, u0))
+                    else:  # Rot(a1, x) Rot(a2, y) [Rot(a3, L) u0] = d
+                        face = _TwoAxis(a1, a2, rotate(a3, L, u0))
+                    self._faces.append((j, L, face))
+
+    def reachable(self, q, reference, solutions=None):
+        """The joint solution (list) of unit quaternion q (4 floats) inside the limits nearest
+        `reference` in time (distance weighted by 1/velocity limit), or None when neither branch
+        fits. `solutions`: Pose.inverse(q) when the caller has it already."""
+        b0, b1, _, _ = self.pose.inverse(q) if solutions is None else solutions
+        best, best_d = None, math.inf
+        for sol in (b0, b1):
+            th = _fit(sol, self.lo, self.hi, reference)
+            if th is not None:
+                d = sum(((th[j] - reference[j]) / self.vel[j]) ** 2 for j in range(3))
+                if d < best_d:
+                    best, best_d = th, d
+        return best
+
+    def __call__(self, q_t, reference, solutions=None):
+        """The reachable orientation closest to unit quaternion q_t (4 floats): pointing first
+        with a boresight, else the nearest orientation. reference (3 floats) picks among equal
+        poses (the nearest in time). Returns (q (4,), theta (3,) inside the limits, notes: empty
+        when q_t was reachable, else one line saying how it was clamped)."""
+        th = self.reachable(q_t, reference, solutions)
+        if th is not None:
+            return np.array(self.pose.forward(th)), np.array(th), []
+        pose = self.pose
+        d = qrotate(q_t, pose.boresight) if pose.boresight is not None else None
+        scored = self._score(self._face_candidates(q_t, d), q_t, d, reference)
+        best_first = min((s[0] for s in scored), default=math.inf)
+        if d is None or best_first > TIE_RAD:
+            # Not exact on any face: the best may sit on an edge or a corner.
+            scored += self._score(self._edge_candidates(q_t, d), q_t, d, reference)
+            best_first = min(s[0] for s in scored)
+        ties = [s for s in scored if s[0] <= best_first + TIE_RAD]
+        for s in ties:
+            if s[1] is None:
+                s[3] = pose.forward(s[2])
+                s[1] = _roll_error(s[3], q_t, pose.boresight_at(s[2]), d)
+        best_roll = min(s[1] for s in ties)
+        ties = [s for s in ties if s[1] <= best_roll + TIE_RAD]
+        vel = self.vel
+        first, roll, th, q = min(ties, key=lambda s: sum(((s[2][j] - reference[j]) / vel[j]) ** 2 for j in range(3)))
+        return np.array(q), np.array(th), [self._note(th, first, roll, d is not None)]
+
+    def _note(self, th, first, roll, pointing) -> str:
+        lo, hi = self.lo, self.hi
+        at = [j for j in self.stops if min(th[j] - lo[j], hi[j] - th[j]) <= 1e-7]
+        stops = ", ".join(f"'{self.names[j]}' at its {math.degrees(lo[j] if th[j] - lo[j] < hi[j] - th[j] else hi[j]):+.1f}° stop"
+                          for j in at) or "the joint limits"
+        if not pointing:
+            return f"target outside the limits: nearest reachable orientation, {math.degrees(first):.2f}° away ({stops})"
+        if first <= TIE_RAD:
+            return f"target outside the limits: pointing kept, roll about the boresight {math.degrees(roll):.2f}° off ({stops})"
+        return f"target outside the limits: pointing {math.degrees(first):.2f}° short and roll {math.degrees(roll):.2f}° off ({stops})"
+
+    def _face_candidates(self, q_t, d):
+        """(joint angles, exact pointing) with one joint at a stop and the other two pointing the
+        boresight closest to d (or the orientation closest to q_t); not yet wrapped into the limits."""
+        out = []
         if d is not None:
-            p = pose.boresight_at(th)
-            out.append([_vangle(p, d), None, th, q, p])
+            a1 = self.pose.axes[0]
+            for j, L, face in self._faces:
+                pairs, exact = face.solve(rotate(a1, -L, d) if j == 0 else d)
+                out += [(([L, x, y] if j == 0 else [x, L, y] if j == 1 else [x, y, L]), exact) for x, y in pairs]
+            return out
+        a1, a2, a3 = self.pose.axes
+        m, one = self.pose.mount, (1.0, 0.0, 0.0, 0.0)
+        for j, pair in self.stops.items():
+            for L in pair:
+                if j == 0:
+                    x, y = _two_axis_quat(qaxis(a1, L), a2, one, a3, m, q_t)
+                    out.append(([L, x, y], False))
+                elif j == 1:
+                    x, y = _two_axis_quat(one, a1, qaxis(a2, L), a3, m, q_t)
+                    out.append(([x, L, y], False))
+                else:
+                    x, y = _two_axis_quat(one, a1, one, a2, qmul(qaxis(a3, L), m), q_t)
+                    out.append(([x, y, L], False))
+        return out
+
+    def _edge_candidates(self, q_t, d):
+        """Joint angles with two joints at stops and the third at its best angle (or a stop), and
+        the corners with all three at stops."""
+        lo, hi, stops = self.lo, self.hi, self.stops
+        out = []
+        for j, k in itertools.combinations(sorted(stops), 2):
+            i = 3 - j - k
+            for Lj, Lk in itertools.product(stops[j], stops[k]):
+                th = [0.0, 0.0, 0.0]
+                th[j], th[k] = Lj, Lk
+                for x in [self._one_axis(th, i, q_t, d)] + ([lo[i], hi[i]] if i in stops else []):
+                    c = list(th)
+                    c[i] = x
+                    out.append((c, False))
+        if len(stops) == 3:
+            out += [(list(c), False) for c in itertools.product(*(stops[j] for j in range(3)))]
+        return out
+
+    def _one_axis(self, th, i: int, q_t, d) -> float:
+        """The best angle of joint i with the other two at th (pointing to d, or nearest to q_t)."""
+        pose = self.pose
+        a1, a2, a3 = pose.axes
+        if d is not None:
+            u0 = pose.boresight_inner
+            if i == 0:
+                return _turn_to(a1, rotate(a2, th[1], rotate(a3, th[2], u0)), d)
+            if i == 1:
+                return _turn_to(a2, rotate(a3, th[2], u0), rotate(a1, -th[0], d))
+            return _turn_to(a3, u0, rotate(a2, -th[1], rotate(a1, -th[0], d)))
+        m = pose.mount
+        if i == 0:
+            P, A, S = (1.0, 0.0, 0.0, 0.0), a1, qmul(qmul(qaxis(a2, th[1]), qaxis(a3, th[2])), m)
+        elif i == 1:
+            P, A, S = qaxis(a1, th[0]), a2, qmul(qaxis(a3, th[2]), m)
         else:
-            out.append([qangle(q, q_t), None, th, q, None])
-    return out
+            P, A, S = qmul(qaxis(a1, th[0]), qaxis(a2, th[1])), a3, m
+        k0 = _qdot(qmul(P, S), q_t)
+        k1 = _qdot(qmul(qmul(P, (0.0,) + tuple(A)), S), q_t)
+        return 2.0 * math.atan2(k1, k0)
 
-
-def clamp_target(pose: Pose, limits: Limits, q_t, reference, names=("joint 1", "joint 2", "joint 3")):
-    """The reachable orientation closest to unit quaternion q_t (4 floats): pointing first when
-    pose has a boresight, the nearest orientation otherwise. reference (3 floats) picks among equal
-    poses (the one nearest in time). Returns (q (4,), theta (3,) inside the limits, notes)."""
-    lo, hi, vel = limits.low.tolist(), limits.high.tolist(), limits.velocity.tolist()
-    th = reachable_solution(pose, limits, q_t, reference)
-    if th is not None:
-        return np.array(pose.forward(th)), np.array(th), []
-    d = qrotate(q_t, pose.boresight) if pose.boresight is not None else None
-    stops = _held(limits)
-    scored = _score(pose, _faces(pose, stops, q_t, d), q_t, d, lo, hi, reference)
-    best_first = min((s[0] for s in scored), default=math.inf)
-    if d is None or best_first > TIE_RAD:
-        # The pointing (orientation) is not exact on any face: the best may sit on an edge or corner.
-        scored += _score(pose, _edges_and_corners(pose, limits, stops, q_t, d), q_t, d, lo, hi, reference)
-        best_first = min(s[0] for s in scored)
-    ties = [s for s in scored if s[0] <= best_first + TIE_RAD]
-    for s in ties:
-        s[1] = _roll_error(s[3], q_t, s[4], d) if d is not None else 0.0
-    best_roll = min(s[1] for s in ties)
-    ties = [s for s in ties if s[1] <= best_roll + TIE_RAD]
-    first, roll, th, q, _ = min(ties, key=lambda s: sum(((s[2][j] - reference[j]) / vel[j]) ** 2 for j in range(3)))
-    at = [j for j in range(3) if min(th[j] - lo[j], hi[j] - th[j]) <= 1e-7 and hi[j] - lo[j] < TWO_PI - 1e-9]
-    stops = ", ".join(f"'{names[j]}' at its {math.degrees(lo[j] if th[j] - lo[j] < hi[j] - th[j] else hi[j]):+.1f}° stop"
-                      for j in at) or "the joint limits"
-    if d is None:
-        note = f"target outside the limits: nearest reachable orientation, {math.degrees(first):.2f}° away ({stops})"
-    elif first <= TIE_RAD:
-        note = f"target outside the limits: pointing kept, roll about the boresight {math.degrees(roll):.2f}° off ({stops})"
-    else:
-        note = (f"target outside the limits: pointing {math.degrees(first):.2f}° short and roll {math.degrees(roll):.2f}° off "
-                f"({stops})")
-    return np.array(q), np.array(th), [note]
+    def _score(self, candidates, q_t, d, reference):
+        """[pointing (or orientation) error, roll error or None, theta, q or None] for each
+        candidate that fits the limits; an exact pointing costs no evaluation (0 by construction)."""
+        pose, lo, hi = self.pose, self.lo, self.hi
+        out = []
+        for c, exact in candidates:
+            th = _fit(c, lo, hi, reference)
+            if th is None:
+                continue
+            if d is None:
+                q = pose.forward(th)
+                out.append([qangle(q, q_t), 0.0, th, q])
+            elif exact:
+                out.append([0.0, None, th, None])
+            else:
+                out.append([_vangle(pose.boresight_at(th), d), None, th, None])
+        return out

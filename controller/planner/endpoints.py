@@ -17,9 +17,12 @@ __all__ = ["End", "choose_end", "turns_near", "overshoot", "LOCK_SPLIT_BUDGET", 
 
 TWO_PI = 2.0 * math.pi
 POSITION_TOL = 1e-9  # [rad] a profile this close outside a stop (round-off) keeps to it
-# At (or within LOCK_SPLIT_BUDGET / E of) the lock, moving the t1/t3 split by E changes the
-# orientation by at most LOCK_SPLIT_BUDGET rad: so much freedom is the lock's, and is used for time.
-LOCK_SPLIT_BUDGET = 5e-10
+# At margin d from the lock, moving the t1/t3 split by x from an exact solution turns the payload
+# by 4 asin(sin(d/2) |sin(x/2)|) <= d |x|: within |x| <= LOCK_SPLIT_BUDGET / d the orientation stays
+# within LOCK_SPLIT_BUDGET rad (the arrival budget controller.planner.solutions uses for moves too),
+# and that much freedom is used for time. Exact solutions lie pi apart along the split (the two
+# branches), so from LOCK_SPLIT_BUDGET / d >= pi/2 on the split is free.
+LOCK_SPLIT_BUDGET = 1e-10
 LOCK_SPLIT_MIN = 1e-6  # [rad] split freedom below this is not worth a search
 _ROOT_ITERATIONS = 40
 SPLIT_TIME_TOL = 1e-6  # [s] the lock's split is optimal to this

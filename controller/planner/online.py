@@ -29,7 +29,7 @@ from typing import NamedTuple
 import numpy as np
 
 from controller.kinematics import UnreachableError
-from controller.planner.clamp import clamp_target, reachable_solution
+from controller.planner.clamp import TargetClamp
 from controller.planner.endpoints import POSITION_TOL, choose_end, overshoot
 from controller.planner.joint_trajectory import JointTrajectory
 from controller.planner.pose import Pose
@@ -40,6 +40,7 @@ from controller.planner.report import plan_report
 __all__ = ["JointState", "OnlinePlan", "OnlinePlanner", "retarget", "sampled", "RATE_EPS", "RETARGET_RATE_HZ"]
 
 RETARGET_RATE_HZ = 1000.0  # Planner.retarget's JointTrajectory, as the 1 kHz checks sample it
+TWO_PI = 2.0 * math.pi
 RATE_EPS = 1e-9  # [rad/s] joint rates below this count as zero (ruckig needs a positive speed)
 _ZERO = (0.0, 0.0, 0.0)
 
@@ -182,6 +183,7 @@ class OnlinePlanner:
         self.pose = Pose(planner.gimbal, planner.boresight)
         self.profiles = Profiles(planner.limits, fraction)
         self._lo, self._hi = self.profiles.lo, self.profiles.hi
+        self._clamp = TargetClamp(self.pose, self.limits, self.gimbal.names)
 
     # --- orientation targets -----------------------------------------------------------------
 
@@ -196,8 +198,8 @@ class OnlinePlanner:
         w = _check_vector(omega, "omega") if omega is not None else None
         sols = self.pose.inverse(q)
         notes, clamped = [], False
-        if reachable_solution(self.pose, self.limits, q, st[0], sols) is None:
-            q_c, _, notes = clamp_target(self.pose, self.limits, q, st[0], self.gimbal.names)
+        if not _any_fits(sols, self._lo, self._hi):
+            q_c, _, notes = self._clamp(q, st[0], sols)
             q, clamped = tuple(q_c.tolist()), True
             sols = self.pose.inverse(q)
         allowed = self._allowed(st)
@@ -235,7 +237,7 @@ class OnlinePlanner:
         in time, notes (empty when target_q was reachable))."""
         q = _check_quat(target_q, "target_q")
         ref = _check_vector(reference_theta, "reference_theta")
-        return clamp_target(self.pose, self.limits, q, list(ref), self.gimbal.names)
+        return self._clamp(q, list(ref))
 
     # --- rate targets ------------------------------------------------------------------------
 
@@ -278,16 +280,18 @@ class OnlinePlanner:
     def _final(self, st, end_theta, rates, durations, allowed):
         """(trajectory, overshoot per joint): the time-synchronised plan to the end, unless
         synchronising costs time or takes a joint past a stop its own profile keeps to; then those
-        joints each time-optimal on their own."""
+        joints each time-optimal on their own. A joint arriving with a rate stays synchronised (on
+        its own it would arrive early and run on past its end)."""
+        resting = tuple(j for j in range(3) if rates[j] == 0.0)
         traj = self.profiles.plan(st, end_theta, rates)
-        if traj is None:
-            traj = self.profiles.plan(st, end_theta, rates, unsynchronised=(0, 1, 2))
+        if traj is None and resting:
+            traj = self.profiles.plan(st, end_theta, rates, unsynchronised=resting)
         if traj is None:  # pragma: no cover
             return None, None
         miss = self._overshoot(traj, allowed, st)
         slow = traj.duration > max(durations) + 1e-9
-        if slow or any(miss):
-            free = (0, 1, 2) if slow else tuple(j for j in range(3) if miss[j] > 0.0)
+        free = tuple(j for j in resting if slow or miss[j] > 0.0)
+        if free:
             other = self.profiles.plan(st, end_theta, rates, unsynchronised=free)
             if other is not None:
                 other_miss = self._overshoot(other, allowed, st)
@@ -340,6 +344,19 @@ class OnlinePlanner:
         names = self.gimbal.names
         return [f"joint '{names[j]}' cannot stop before its stop: the plan passes it by {math.degrees(m):.3f}°"
                 for j, m in enumerate(miss) if m > POSITION_TOL]
+
+
+def _any_fits(solutions, lo, hi) -> bool:
+    """Whether either branch of Pose.inverse's `solutions` has every joint inside [lo, hi] at
+    some whole turn (round-off aside)."""
+    for sol in solutions[:2]:
+        for j in (0, 1, 2):
+            x = sol[j]
+            if math.ceil((lo[j] - POSITION_TOL - x) / TWO_PI) > math.floor((hi[j] + POSITION_TOL - x) / TWO_PI):
+                break
+        else:
+            return True
+    return False
 
 
 # --- input checks (ValueError naming the argument) ---------------------------------------------------

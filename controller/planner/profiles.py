@@ -119,6 +119,7 @@ class Profiles:
         if bounds is None:
             return [(durations[i], -math.inf, math.inf) for i in range(m)]
         reach = self.reach(state)
+        turns = self.turning_points(state)
         lo_b, hi_b = bounds
         # Each problem is judged by its own profile: the rate it keeps after it finishes does not count.
         out = []
@@ -126,10 +127,49 @@ class Profiles:
         for i, e in enumerate(traj.position_extrema[:m]):
             j, lo, hi = js[i], e.min, e.max
             if lo - reach[j] < lo_b[j] or hi + reach[j] > hi_b[j]:
-                if profiles is None:
-                    profiles = traj.profiles[0]
-                lo, hi = _profile_range(profiles[i], p0[i], v0[i], lo, hi)
+                turn = turns[j]
+                if turn is not None and padded[i][2] == 0.0:
+                    # To rest, the profile turns round (if it does) where full braking turns it.
+                    direction, x = turn
+                    if direction > 0.0 and padded[i][1] < x:
+                        hi = max(hi, x)
+                    elif direction < 0.0 and padded[i][1] > x:
+                        lo = min(lo, x)
+                else:
+                    if profiles is None:
+                        profiles = traj.profiles[0]
+                    lo, hi = _profile_range(profiles[i], p0[i], v0[i], lo, hi)
             out.append((durations[i], lo, hi))
+        return out
+
+    def turning_points(self, state):
+        """Per joint, (direction of motion, where full braking turns it round) from `state`, or
+        None when it starts outside the rate limits (ruckig then adds brake pre-phases). Full
+        braking: jerk towards the deceleration limit, then that deceleration until the velocity
+        is 0. A time-optimal profile to rest behind that point turns round exactly there, so its
+        extremum in the direction of motion is this, whatever ruckig's extrema say; one to rest
+        beyond it does not turn round (checked against the profiles' own phases in the tests)."""
+        p, v, a = state
+        out = []
+        for j in range(3):
+            vj, aj, amax, jmax = v[j], a[j], self.amax[j], self.jmax[j]
+            s = 1.0 if vj > 0.0 or (vj == 0.0 and aj > 0.0) else (-1.0 if vj != 0.0 or aj != 0.0 else 0.0)
+            vj, aj = s * vj, s * aj
+            level = vj + (aj * aj / (2.0 * jmax) if aj > 0.0 else 0.0)
+            if s == 0.0:
+                out.append((0.0, p[j]))
+            elif abs(aj) > amax or level > self.vmax[j] or math.isinf(jmax):
+                out.append(None)
+            else:
+                t1 = (aj + amax) / jmax  # jerk -jmax until the acceleration is -amax
+                tz = (aj + math.sqrt(aj * aj + 2.0 * jmax * vj)) / jmax  # v = 0 on that ramp
+                if tz <= t1:
+                    d = tz * (vj + tz * (0.5 * aj - tz * jmax / 6.0))
+                else:
+                    v1 = vj + t1 * (aj - 0.5 * jmax * t1)
+                    t2 = v1 / amax
+                    d = t1 * (vj + t1 * (0.5 * aj - t1 * jmax / 6.0)) + t2 * (v1 - 0.5 * amax * t2)
+                out.append((s, p[j] + s * d))
         return out
 
     # --- where a state comes to rest ---------------------------------------------------------

@@ -16,7 +16,8 @@ from controller.config import load_rig
 from controller.kinematics import UnreachableError
 from controller.planner import Planner
 from controller.planner.online import JointState, OnlinePlan, OnlinePlanner
-from controller.planner.profiles import PLAN_FRACTION
+from controller.planner.pose import Pose
+from controller.planner.profiles import PLAN_FRACTION, Profiles
 from controller.rotation import angle_between, quat_apply, quat_from_axis_angle, quat_from_euler, quat_multiply
 
 RIGS = ("config/camera_gimbal.toml", "config/attitude_rig.toml")
@@ -165,6 +166,12 @@ def check_plan(rig, plan: OnlinePlan, state, target=None, omega=None, label=""):
         assert np.all(np.abs(thdd) <= lim.acceleration * (1 + RATE_TOL)), (why, np.abs(thdd).max(0) / lim.acceleration)
     jerk = np.diff(thdd[:n], axis=0) / np.diff(dense)[:, None]
     assert np.all(np.abs(jerk) <= lim.jerk * (1 + JERK_TOL)), (why, np.abs(jerk).max(0) / lim.jerk)
+    # One motion throughout, across `duration` too: position, velocity and acceleration agree with
+    # each other between every two 1 kHz samples (trapezoid rule, whose error a jerk switch inside
+    # an interval bounds by jerk dt^3 / 6 and jerk dt^2 / 2).
+    dt = np.diff(dense)[:, None]
+    assert np.all(np.abs(np.diff(th[:n], axis=0) - 0.5 * (thd[:n - 1] + thd[1:n]) * dt) <= lim.jerk * dt ** 3 / 6), why
+    assert np.all(np.abs(np.diff(thd[:n], axis=0) - 0.5 * (thdd[:n - 1] + thdd[1:n]) * dt) <= lim.jerk * dt ** 2 / 2), why
     # Never past a stop (a start outside the limits only moves back in), unless it cannot stop in time.
     lo = np.minimum(lim.low, state.theta) - POS_TOL - plan.overshoot
     hi = np.maximum(lim.high, state.theta) + POS_TOL + plan.overshoot
@@ -200,6 +207,21 @@ def _own_time(rig, j, state, x, v_end=0.0):
     return tr.duration
 
 
+def _synced_time(rig, state, end_theta, end_rates):
+    """Bare ruckig's time-synchronised duration from the state to (end_theta, end_rates, 0)."""
+    lim = rig.limits
+    calc, tr, inp = ruckig.Ruckig(3), ruckig.Trajectory(3), ruckig.InputParameter(3)
+    inp.current_position, inp.current_velocity = state.theta.tolist(), state.theta_dot.tolist()
+    inp.current_acceleration = state.theta_ddot.tolist()
+    inp.target_position, inp.target_velocity = np.asarray(end_theta).tolist(), np.asarray(end_rates).tolist()
+    inp.target_acceleration = [0.0, 0.0, 0.0]
+    inp.max_velocity = (lim.velocity * PLAN_FRACTION).tolist()
+    inp.max_acceleration = (lim.acceleration * PLAN_FRACTION).tolist()
+    inp.max_jerk = (lim.jerk * PLAN_FRACTION).tolist()
+    calc.calculate(inp, tr)
+    return tr.duration
+
+
 # --- seeded randomised invariants -------------------------------------------------------------------
 
 
@@ -212,10 +234,15 @@ def test_randomised_replans_keep_every_invariant(rig, online, seed):
         plan = _plan(online, state, target, omega)
         check_plan(rig, plan, state, target, omega, label=f"seed {seed} case {i} ({kind})")
         kinds[kind] = kinds.get(kind, 0) + 1
-        if target is not None:
+        if target is not None and omega is None:
             # duration no longer than the slowest joint's own time-optimal time to the chosen end
-            own = max(_own_time(rig, j, state, plan.end_theta[j], plan.end_theta_dot[j]) for j in range(3))
+            own = max(_own_time(rig, j, state, plan.end_theta[j]) for j in range(3))
             assert plan.duration <= own + 1e-9, (f"case {i} ({kind}): {_describe(state, target, omega)}", plan.duration, own)
+        elif target is not None:
+            # arriving with a rate, the joints must reach the end state together: ruckig's
+            # synchronised time to it (which may exceed the slowest joint's own time)
+            synced = _synced_time(rig, state, plan.end_theta, plan.end_theta_dot)
+            assert plan.duration <= synced + 1e-9, (f"case {i} ({kind}): {_describe(state, target, omega)}", plan.duration, synced)
     assert len(kinds) == 11
 
 
@@ -697,3 +724,73 @@ def test_retarget_is_the_online_plan_at_1_khz(project_root):
     with pytest.raises(UnreachableError):
         cam = load_rig(project_root / "config/camera_gimbal.toml")
         Planner.from_config(cam).retarget((np.zeros(3), np.zeros(3), np.zeros(3)), quat_from_euler([0, 0, -1.4], "ZYX"))
+
+
+# --- the pieces: per-pose kinematics, profile extrema, vectorised sampling ---------------------------
+
+
+@settings(max_examples=150, deadline=None)
+@given(name=st.sampled_from(["camera-gimbal", "attitude-rig"]),
+       theta=st.lists(st.floats(-7.0, 7.0, allow_nan=False), min_size=3, max_size=3),
+       lock=st.sampled_from([None] + list(LOCK_OFFSETS)), base=st.sampled_from([0.0, math.pi]))
+def test_pose_matches_the_gimbal(name, theta, lock, base):
+    """Pose (plain floats) against Gimbal (numpy): forward, the Jacobian, and both inverse branches
+    reproducing the orientation to 1e-12 rad, also at and within 1e-12..1e-6 rad of the lock."""
+    rig, _ = _cached(name)
+    g = rig.gimbal
+    th = np.array(theta)
+    if lock is not None:
+        th[1] = -g.alpha + base + lock
+    pose = Pose(g, rig.boresight)
+    q = g.forward(th)
+    assert np.allclose(pose.forward(th.tolist()), q, atol=1e-15)
+    assert np.allclose(np.array(pose.jacobian_columns(th.tolist())).T, g.jacobian(th), atol=1e-15)
+    assert np.allclose(pose.boresight_at(th.tolist()), quat_apply(q, rig.boresight), atol=1e-15)
+    b0, b1, beta, sign = pose.inverse(q.tolist())
+    for sol in (b0, b1):
+        assert angle_between(g.forward(np.array(sol)), q) < 1e-12, (th.tolist(), sol)
+    assert pose.margin(b0) == pytest.approx(float(g.singularity_margin(th)), abs=1e-12)
+
+
+def test_profile_extrema_are_exact(rig):
+    """Profiles.evaluate's position extrema (ruckig's, with the turning points it misses added)
+    bound a 0.1 ms sampling of each profile and exceed it by no more than sampling can miss."""
+    lim = rig.limits
+    profiles = Profiles(lim)
+    rng = np.random.default_rng(13)
+    tight = (lim.high.tolist(), lim.low.tolist())  # bounds that every profile comes near: all exact
+    calc, tr, inp = ruckig.Ruckig(1), ruckig.Trajectory(1), ruckig.InputParameter(1)
+    ruckig_missed = 0
+    for i in range(150):
+        v, a = _feasible_rates(rng, lim, rng.choice([0.0, 0.4, 1.0]))
+        state = ([0.0, 0.0, 0.0], v.tolist(), a.tolist())
+        slots = [(j, float(rng.uniform(-1, 1) * rng.choice([0.01, 0.3, 2.0])), float(rng.choice([0.0, 0.0, rng.uniform(-1, 1)])))
+                 for j in rng.integers(0, 3, size=5)]
+        for (j, x, vt), (dur, lo, hi) in zip(slots, profiles.evaluate(state, slots, tight)):
+            inp.current_position, inp.current_velocity, inp.current_acceleration = [0.0], [v[j]], [a[j]]
+            inp.target_position, inp.target_velocity, inp.target_acceleration = [x], [vt], [0.0]
+            inp.max_velocity, inp.max_acceleration = [profiles.vmax[j]], [profiles.amax[j]]
+            inp.max_jerk = [profiles.jmax[j]]
+            calc.calculate(inp, tr)
+            assert dur == pytest.approx(tr.duration, abs=1e-12)
+            p = np.array([tr.at_time(t)[0][0] for t in np.linspace(0.0, tr.duration, int(tr.duration / 1e-4) + 2)])
+            why = (i, j, x, vt, v[j], a[j])
+            assert lo <= p.min() + 1e-12 and hi >= p.max() - 1e-12, why
+            assert lo >= p.min() - 1e-7 and hi <= p.max() + 1e-7, why  # a peak between samples: < a dt^2 / 8
+            e = tr.position_extrema[0]
+            ruckig_missed += e.min > p.min() + 1e-6 or e.max < p.max() - 1e-6
+    assert ruckig_missed > 20  # ruckig 0.19's own extrema miss these turning points
+
+
+def test_vectorised_sampling_matches_ruckig(rig, online):
+    """OnlinePlan.sample on an array (numpy over the profiles' segments) equals the scalar sample
+    (ruckig's at_time), over the plan, its governed tail and the times around them."""
+    rng = np.random.default_rng(14)
+    for i in range(120):
+        kind, state, target, omega = _draw_case(rng, rig, online)
+        plan = _plan(online, state, target, omega)
+        t = np.concatenate((rng.uniform(-0.1, plan.duration + 5.0, 60), [0.0, plan.duration, plan.duration + 1e-9]))
+        many = plan.sample(t)
+        one = np.array([np.stack(plan.sample(x)) for x in t])  # (n, 3 quantities, 3 joints)
+        for k in range(3):
+            assert np.allclose(many[k], one[:, k], atol=1e-9, rtol=1e-12), (i, kind, k)
