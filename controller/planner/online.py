@@ -30,7 +30,7 @@ import numpy as np
 
 from controller.kinematics import UnreachableError
 from controller.planner.clamp import TargetClamp
-from controller.planner.endpoints import POSITION_TOL, choose_end, overshoot
+from controller.planner.endpoints import POSITION_TOL, End, choose_end, overshoot
 from controller.planner.joint_trajectory import JointTrajectory
 from controller.planner.pose import Pose
 from controller.planner.profiles import PLAN_FRACTION, Profiles, Segments, brake_distance, extrema
@@ -197,9 +197,9 @@ class OnlinePlanner:
         q = _check_quat(target_q, "target_q")
         w = _check_vector(omega, "omega") if omega is not None else None
         sols = self.pose.inverse(q)
-        notes, clamped = [], False
+        notes, clamped, theta_c = [], False, None
         if not _any_fits(sols, self._lo, self._hi):
-            q_c, _, notes = self._clamp(q, st[0], sols)
+            q_c, theta_c, notes = self._clamp(q, st[0], sols)
             q, clamped = tuple(q_c.tolist()), True
             sols = self.pose.inverse(q)
         allowed = self._allowed(st)
@@ -207,7 +207,10 @@ class OnlinePlanner:
         if w is not None and any(w):
             def v_end(theta):
                 return joint_rates(self.pose, theta, w, self.profiles.vmax)[0]
-        end = choose_end(self.profiles, self.pose, st, sols, self.profiles.brake(st), allowed, v_end)
+        try:
+            end = choose_end(self.profiles, self.pose, st, sols, self.profiles.brake(st), allowed, v_end)
+        except ValueError:  # pragma: no cover - round-off put the clamped pose's solutions past a stop
+            end = End(theta_c.tolist(), [math.inf] * 3, [0.0] * 3, False)
         rates = _ZERO
         arrival = None
         if v_end is not None:

@@ -1,13 +1,16 @@
 """ruckig for the online planner: jerk-limited time-optimal joint profiles from a moving state,
 cheap enough to evaluate dozens per control tick. One-joint problems are packed into the degrees
 of freedom of one ruckig call (unsynchronised, so each is its own time-optimal profile, with its
-duration and position extrema), the stopping points of a state, and the final synchronised plan.
+duration and position extrema), the stopping points of a state, the final plan, and the plan's
+segments for sampling many times at once.
 
 The community ruckig has no position limits (InputParameter.min/max_position are Pro features and
-are ignored), so callers check every profile's position extrema against the stops themselves; and
-its Trajectory.position_extrema (0.19) misses the turning point inside a constant-acceleration
-phase (a reversal at full deceleration, the common case next to a stop), so `extrema` adds those
-from the profile's own phases.
+are ignored), so callers check every profile's position extrema against the stops themselves. Its
+Trajectory.position_extrema (0.19) misses the turning point inside a constant-acceleration phase
+(a reversal at full deceleration, the common case next to a stop), takes a velocity-interface
+profile's end from the input's target position, and ignores a degree of freedom's constant-rate
+run after it finishes before the others: `extrema` and Profiles.evaluate correct all three where
+the answer matters (near a stop).
 Joint angles rad, rates rad/s, rad/s^2, rad/s^3, times s; lists of floats in and out.
 """
 from __future__ import annotations
