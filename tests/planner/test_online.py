@@ -1,10 +1,14 @@
 """The online planner (controller.planner.online) on both rigs: invariants over thousands of seeded
 and hypothesis-drawn re-plans (continuity with the start, every limit at 1 kHz, the end reached,
 never past a stop), time-optimal end choice against an enumeration with bare ruckig, the lock
-(exact and within 1e-12..1e-6 rad), clamping pointing first, rate targets, and bad input."""
+(exact and within 1e-12..1e-6 rad), clamping pointing first, rate targets, and bad input.
+Its building blocks (per-pose kinematics, profile extrema, clamping without a boresight) are
+tested in test_online_pieces.py."""
 from __future__ import annotations
 
+import functools
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -16,8 +20,7 @@ from controller.config import load_rig
 from controller.kinematics import UnreachableError
 from controller.planner import Planner
 from controller.planner.online import JointState, OnlinePlan, OnlinePlanner
-from controller.planner.pose import Pose
-from controller.planner.profiles import PLAN_FRACTION, Profiles
+from controller.planner.profiles import PLAN_FRACTION
 from controller.rotation import angle_between, quat_apply, quat_from_axis_angle, quat_from_euler, quat_multiply
 
 RIGS = ("config/camera_gimbal.toml", "config/attitude_rig.toml")
@@ -37,23 +40,12 @@ def online(rig):
     return Planner.from_config(rig).online()
 
 
-def _rigs():
-    from pathlib import Path
-    root = Path(__file__).resolve().parents[2]
-    out = {}
-    for path in RIGS:
-        r = load_rig(root / path)
-        out[r.name] = (r, Planner.from_config(r).online())
-    return out
-
-
-RIG_CACHE = {}
-
-
+@functools.lru_cache(maxsize=None)
 def _cached(name):
-    if not RIG_CACHE:
-        RIG_CACHE.update(_rigs())
-    return RIG_CACHE[name]
+    """(rig, OnlinePlanner) by rig name, for hypothesis tests (which take no fixtures)."""
+    root = Path(__file__).resolve().parents[2]
+    rig = next(r for r in (load_rig(root / path) for path in RIGS) if r.name == name)
+    return rig, Planner.from_config(rig).online()
 
 
 # --- drawing states and targets ------------------------------------------------------------------
@@ -577,82 +569,6 @@ def test_a_start_outside_the_limits_moves_back_in(rig, online):
     assert th_s[:, j].max() <= th[j] + POS_TOL
 
 
-# --- clamping ---------------------------------------------------------------------------------------
-
-
-def _reachable_mask(g, lim, q):
-    """(N,) True where some joint solution of q (N, 4) fits the limits (vectorised oracle)."""
-    sols = g.inverse(q)  # (N, 2, 3)
-    k_lo = np.ceil((lim.low - 1e-9 - sols) / (2 * np.pi))
-    k_hi = np.floor((lim.high + 1e-9 - sols) / (2 * np.pi))
-    return np.any(np.all(k_lo <= k_hi, axis=-1), axis=-1)
-
-
-def test_clamped_targets_keep_the_boresight_on_target(project_root):
-    """Camera gimbal targets outside the limits: where some reachable pose puts the boresight on
-    the target direction (a sweep of the roll about it says), the plan does, with the roll about
-    it no further off than the sweep's best (0.25° grid); elsewhere its pointing error is no
-    larger than a 2° joint grid's best."""
-    rig = load_rig(project_root / "config/camera_gimbal.toml")
-    online = Planner.from_config(rig).online()
-    g, lim, b = rig.gimbal, rig.limits, rig.boresight
-    rng = np.random.default_rng(9)
-    rolls = np.radians(np.arange(-180.0, 180.0, 0.25))
-    grid = np.stack(np.meshgrid(*(np.radians(np.arange(np.degrees(lo), np.degrees(hi) + 1e-9, 2.0)) for lo, hi in lim.position),
-                                indexing="ij"), -1).reshape(-1, 3)
-    grid_b = quat_apply(g.forward(grid), b)
-    kept = short = 0
-    for i in range(150):
-        target = rng.normal(size=4)
-        target /= np.linalg.norm(target)
-        state = JointState(np.radians([0.0, 10.0, 20.0]), np.zeros(3), np.zeros(3))
-        plan = online.to_orientation(state, target)
-        check_plan(rig, plan, state, target, label=f"clamp {i}")
-        if not plan.clamped:
-            continue
-        d = quat_apply(target, b)
-        got = quat_apply(g.forward(plan.end_theta), b)
-        err = math.acos(min(1.0, float(got @ d)))
-        swept = quat_multiply(quat_from_axis_angle(d, rolls), target)
-        ok = _reachable_mask(g, lim, swept)
-        if ok.any():
-            kept += 1
-            assert err < 1e-7, (i, target.tolist(), err, plan.notes)
-            assert "pointing kept" in plan.notes[0]
-            best_roll = np.abs(rolls[ok]).min()
-            assert angle_between(g.forward(plan.end_theta), target) <= best_roll + 1e-9, (i, target.tolist())
-        else:
-            short += 1
-            best = np.arccos(np.clip(grid_b @ d, -1, 1)).min()
-            assert err <= best + 1e-9, (i, target.tolist(), err, best)
-            assert "short" in plan.notes[0]
-    assert kept > 30 and short > 10
-
-
-def test_without_a_boresight_the_nearest_orientation(project_root):
-    rig = load_rig(project_root / "config/camera_gimbal.toml")
-    planner = Planner(rig.gimbal, rig.limits, singularity_margin=rig.singularity_margin, rate_hz=rig.rate_hz, boresight=None)
-    online = planner.online()
-    g, lim = rig.gimbal, rig.limits
-    grid = np.stack(np.meshgrid(*(np.radians(np.arange(np.degrees(lo), np.degrees(hi) + 1e-9, 3.0)) for lo, hi in lim.position),
-                                indexing="ij"), -1).reshape(-1, 3)
-    grid_q = g.forward(grid)
-    rng = np.random.default_rng(11)
-    clamped = 0
-    for i in range(60):
-        target = rng.normal(size=4)
-        target /= np.linalg.norm(target)
-        q, theta, notes = online.clamp(target, np.zeros(3))
-        assert lim.contains(theta, tol=1e-12) and angle_between(g.forward(theta), q) < 1e-12
-        if notes:
-            clamped += 1
-            assert "nearest reachable orientation" in notes[0]
-            assert angle_between(q, target) <= angle_between(grid_q, target).min() + 1e-9, (i, target.tolist())
-        else:
-            assert angle_between(q, target) < 1e-9
-    assert clamped > 20
-
-
 # --- the API ----------------------------------------------------------------------------------------
 
 
@@ -726,60 +642,7 @@ def test_retarget_is_the_online_plan_at_1_khz(project_root):
         Planner.from_config(cam).retarget((np.zeros(3), np.zeros(3), np.zeros(3)), quat_from_euler([0, 0, -1.4], "ZYX"))
 
 
-# --- the pieces: per-pose kinematics, profile extrema, vectorised sampling ---------------------------
-
-
-@settings(max_examples=150, deadline=None)
-@given(name=st.sampled_from(["camera-gimbal", "attitude-rig"]),
-       theta=st.lists(st.floats(-7.0, 7.0, allow_nan=False), min_size=3, max_size=3),
-       lock=st.sampled_from([None] + list(LOCK_OFFSETS)), base=st.sampled_from([0.0, math.pi]))
-def test_pose_matches_the_gimbal(name, theta, lock, base):
-    """Pose (plain floats) against Gimbal (numpy): forward, the Jacobian, and both inverse branches
-    reproducing the orientation to 1e-12 rad, also at and within 1e-12..1e-6 rad of the lock."""
-    rig, _ = _cached(name)
-    g = rig.gimbal
-    th = np.array(theta)
-    if lock is not None:
-        th[1] = -g.alpha + base + lock
-    pose = Pose(g, rig.boresight)
-    q = g.forward(th)
-    assert np.allclose(pose.forward(th.tolist()), q, atol=1e-15)
-    assert np.allclose(np.array(pose.jacobian_columns(th.tolist())).T, g.jacobian(th), atol=1e-15)
-    assert np.allclose(pose.boresight_at(th.tolist()), quat_apply(q, rig.boresight), atol=1e-15)
-    b0, b1, beta, sign = pose.inverse(q.tolist())
-    for sol in (b0, b1):
-        assert angle_between(g.forward(np.array(sol)), q) < 1e-12, (th.tolist(), sol)
-    assert pose.margin(b0) == pytest.approx(float(g.singularity_margin(th)), abs=1e-12)
-
-
-def test_profile_extrema_are_exact(rig):
-    """Profiles.evaluate's position extrema (ruckig's, with the turning points it misses added)
-    bound a 0.1 ms sampling of each profile and exceed it by no more than sampling can miss."""
-    lim = rig.limits
-    profiles = Profiles(lim)
-    rng = np.random.default_rng(13)
-    tight = (lim.high.tolist(), lim.low.tolist())  # bounds that every profile comes near: all exact
-    calc, tr, inp = ruckig.Ruckig(1), ruckig.Trajectory(1), ruckig.InputParameter(1)
-    ruckig_missed = 0
-    for i in range(150):
-        v, a = _feasible_rates(rng, lim, rng.choice([0.0, 0.4, 1.0]))
-        state = ([0.0, 0.0, 0.0], v.tolist(), a.tolist())
-        slots = [(j, float(rng.uniform(-1, 1) * rng.choice([0.01, 0.3, 2.0])), float(rng.choice([0.0, 0.0, rng.uniform(-1, 1)])))
-                 for j in rng.integers(0, 3, size=5)]
-        for (j, x, vt), (dur, lo, hi) in zip(slots, profiles.evaluate(state, slots, tight)):
-            inp.current_position, inp.current_velocity, inp.current_acceleration = [0.0], [v[j]], [a[j]]
-            inp.target_position, inp.target_velocity, inp.target_acceleration = [x], [vt], [0.0]
-            inp.max_velocity, inp.max_acceleration = [profiles.vmax[j]], [profiles.amax[j]]
-            inp.max_jerk = [profiles.jmax[j]]
-            calc.calculate(inp, tr)
-            assert dur == pytest.approx(tr.duration, abs=1e-12)
-            p = np.array([tr.at_time(t)[0][0] for t in np.linspace(0.0, tr.duration, int(tr.duration / 1e-4) + 2)])
-            why = (i, j, x, vt, v[j], a[j])
-            assert lo <= p.min() + 1e-12 and hi >= p.max() - 1e-12, why
-            assert lo >= p.min() - 1e-7 and hi <= p.max() + 1e-7, why  # a peak between samples: < a dt^2 / 8
-            e = tr.position_extrema[0]
-            ruckig_missed += e.min > p.min() + 1e-6 or e.max < p.max() - 1e-6
-    assert ruckig_missed > 20  # ruckig 0.19's own extrema miss these turning points
+# --- sampling ---------------------------------------------------------------------------------------
 
 
 def test_vectorised_sampling_matches_ruckig(rig, online):
