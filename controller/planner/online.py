@@ -365,7 +365,7 @@ def _any_fits(solutions, lo, hi) -> bool:
 # --- input checks (ValueError naming the argument) ---------------------------------------------------
 
 
-def _check_vector(x, name: str) -> tuple:
+def _check_vector(x, name: str) -> list:
     try:
         a = np.asarray(x, dtype=np.float64)
     except (TypeError, ValueError):
@@ -373,9 +373,9 @@ def _check_vector(x, name: str) -> tuple:
     if a.shape != (3,):
         raise ValueError(f"{name}: expected shape (3,), got shape {a.shape}")
     v = a.tolist()
-    if not all(math.isfinite(c) for c in v):
+    if not (math.isfinite(v[0]) and math.isfinite(v[1]) and math.isfinite(v[2])):
         raise ValueError(f"{name}: expected three finite numbers, got {v}")
-    return tuple(v)
+    return v
 
 
 def _check_state(state):
@@ -383,8 +383,8 @@ def _check_state(state):
         theta, theta_dot, theta_ddot = state
     except (TypeError, ValueError):
         raise ValueError("state: expected (theta, theta_dot, theta_ddot), each of shape (3,)") from None
-    return (list(_check_vector(theta, "state.theta")), list(_check_vector(theta_dot, "state.theta_dot")),
-            list(_check_vector(theta_ddot, "state.theta_ddot")))
+    return (_check_vector(theta, "state.theta"), _check_vector(theta_dot, "state.theta_dot"),
+            _check_vector(theta_ddot, "state.theta_ddot"))
 
 
 def _check_quat(q, name: str) -> tuple:

@@ -69,6 +69,11 @@ class Profiles:
         # What each batch input holds already: (state, joints) -> its current state and limits are
         # set. The state object is kept, so its id cannot be reused by another.
         self._loaded = {n: (None, None, None) for n in _SIZES}
+        self._brake_input = self._input(([0.0] * 3, [0.0] * 3, [0.0] * 3))
+        self._brake_input.control_interface = _VEL
+        self._brake_input.synchronization = _NO
+        self._brake_input.target_velocity = [0.0, 0.0, 0.0]
+        self._plan_input = self._input(([0.0] * 3, [0.0] * 3, [0.0] * 3))
 
     # --- many one-joint problems at once -----------------------------------------------------
 
@@ -179,11 +184,10 @@ class Profiles:
 
     def brake(self, state):
         """Where every joint comes to rest braking as hard as it can from `state`: a list of three."""
-        inp = self._input(state)
-        inp.control_interface = _VEL
-        inp.synchronization = _NO
-        inp.target_position = list(state[0])
-        inp.target_velocity = [0.0, 0.0, 0.0]
+        p, v, a = state
+        inp = self._brake_input
+        inp.current_position, inp.current_velocity, inp.current_acceleration = p, v, a
+        inp.target_position = p
         traj = self._scratch[3]
         if not _calculate(self._ruckig[3], inp, traj):  # pragma: no cover - a valid state always brakes
             raise ValueError(f"ruckig cannot brake from the state {state}")
@@ -200,7 +204,12 @@ class Profiles:
         their rates together); mixed with position joints they are not (ruckig would stretch them
         to the position joints' duration). `max_velocity` (list of three) overrides the velocity
         limits. None if ruckig fails."""
-        inp = self._input(state)
+        plain = not (velocity_joints or unsynchronised or max_velocity is not None)
+        if plain:  # the common case: reuse one input (ruckig copies it into the trajectory)
+            inp = self._plan_input
+            inp.current_position, inp.current_velocity, inp.current_acceleration = state
+        else:
+            inp = self._input(state)
         # A velocity-interface joint's target position is unused; the start keeps ruckig's extrema sane.
         inp.target_position = [state[0][j] if j in velocity_joints else target_p[j] for j in range(3)]
         inp.target_velocity = list(target_v)
