@@ -149,6 +149,26 @@ def time_online(online, cases, repeat):
     return np.array(out).T
 
 
+def time_retarget(rig, cases, n=300):
+    """Planner.retarget (the online plan sampled at 1 kHz, with its PlanReport) on the first n
+    orientation cases it accepts (it refuses targets outside the limits and states that cannot
+    stop in time); CPU time per call, us."""
+    planner = Planner.from_config(rig)
+    out = []
+    for kind, state, target, omega in cases:
+        if target is None:
+            continue
+        c0 = time.thread_time_ns()
+        try:
+            planner.retarget(state, target)
+        except ValueError:
+            continue
+        out.append((time.thread_time_ns() - c0) / 1e3)
+        if len(out) == n:
+            break
+    return np.array(out)
+
+
 def pct(x, q):
     return float(np.percentile(x, q))
 
@@ -183,6 +203,9 @@ def main(argv=None):
               f"online p99 = {pct(o_cpu, 99) / 1e3:.3f} ms  (goal <= 1 ms)")
         print(f"  ratio online p50 / ruckig p50 = {pct(o_cpu, 50) / pct(r_cpu, 50):.1f};  single runs: "
               f"online p99 / ruckig p50 = {pct(o_first, 99) / pct(r_first, 50):.1f}, online p99 = {pct(o_first, 99) / 1e3:.3f} ms")
+        rt = time_retarget(rig, cases)
+        print(f"  Planner.retarget (plan + 1 kHz JointTrajectory + PlanReport, {rt.size} calls): "
+              f"p50 {pct(rt, 50) / 1e3:.2f} ms  p99 {pct(rt, 99) / 1e3:.2f} ms")
 
 
 if __name__ == "__main__":

@@ -404,16 +404,17 @@ def _check_quat(q, name: str) -> tuple:
 # --- Planner.retarget ----------------------------------------------------------------------------------
 
 
-def retarget(planner, state, target_q):
+def retarget(planner, state, target_q, online: OnlinePlanner | None = None):
     """Planner.retarget: the online plan from a moving state (theta, theta_dot, theta_ddot) to rest
-    at target_q (4,), sampled at 1 kHz. Unlike a live re-plan it refuses what it cannot do:
-    UnreachableError naming the joint for a target outside the limits (as Planner.move) or for a
-    state that cannot stop before a stop. Returns (JointTrajectory, PlanReport)."""
+    at target_q (4,), sampled at 1 kHz (`online`: the planner's OnlinePlanner, built if None).
+    Unlike a live re-plan it refuses what it cannot do: UnreachableError naming the joint for a
+    target outside the limits (as Planner.move) or for a state that cannot stop before a stop.
+    Returns (JointTrajectory, PlanReport)."""
     st = _check_state(state)
     planner.check_start(st[0], "state.theta")
     q = _check_quat(target_q, "target_q")
     planner.gimbal.nearest(np.array(q), np.array(st[0]), planner.limits.position)  # UnreachableError naming the joint
-    plan = OnlinePlanner(planner).to_orientation(st, q)
+    plan = (online if online is not None else OnlinePlanner(planner)).to_orientation(st, q)
     if plan.overshoot.max() > POSITION_TOL:
         j = int(np.argmax(plan.overshoot))
         raise UnreachableError(

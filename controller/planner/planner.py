@@ -58,6 +58,7 @@ class Planner:
                 raise ValueError(f"Planner: boresight must be a finite non-zero (3,) vector, got {boresight!r}")
             boresight = boresight / np.linalg.norm(boresight)
         self.boresight = boresight
+        self._retarget_online = None  # (gimbal, limits, boresight it was built for, OnlinePlanner)
 
     @classmethod
     def from_config(cls, rig) -> "Planner":
@@ -114,7 +115,10 @@ class Planner:
         planner's plan sampled at 1 kHz. Raises UnreachableError naming the joint for a target
         outside the limits or a state that cannot stop before a stop.
         Returns (JointTrajectory, PlanReport); see controller.planner.online."""
-        return retarget(self, state, target_q)
+        cached = self._retarget_online
+        if cached is None or cached[0] is not self.gimbal or cached[1] is not self.limits or cached[2] is not self.boresight:
+            cached = self._retarget_online = (self.gimbal, self.limits, self.boresight, OnlinePlanner(self))
+        return retarget(self, state, target_q, cached[3])
 
     def online(self) -> OnlinePlanner:
         """The online planner for live targets (controller.planner.online.OnlinePlanner): build it

@@ -18,7 +18,7 @@ from scipy.optimize import linprog
 
 from controller.config import load_rig
 from controller.kinematics import UnreachableError
-from controller.planner import Planner
+from controller.planner import Limits, Planner
 from controller.planner.online import JointState, OnlinePlan, OnlinePlanner
 from controller.planner.profiles import PLAN_FRACTION
 from controller.rotation import angle_between, quat_apply, quat_from_axis_angle, quat_from_euler, quat_multiply
@@ -637,6 +637,11 @@ def test_retarget_is_the_online_plan_at_1_khz(project_root):
     assert np.allclose(traj.theta, th, atol=1e-12) and np.allclose(traj.theta_dot, thd, atol=1e-12)
     assert np.array_equal(traj.theta[0], state[0]) and np.array_equal(traj.theta[-1], plan.end_theta)
     assert report.notes[0].startswith("retarget by ruckig")
+    # new limits on the same planner are planned with at once (its online planner is rebuilt)
+    lim = rig.limits
+    planner.limits = Limits(np.array([[-4.0, 4.0], [-0.5, 0.5], [-4.0, 4.0]]), lim.velocity, lim.acceleration, lim.jerk)
+    with pytest.raises(UnreachableError, match="pitch"):
+        planner.retarget((np.zeros(3), np.zeros(3), np.zeros(3)), target)
     with pytest.raises(UnreachableError):
         cam = load_rig(project_root / "config/camera_gimbal.toml")
         Planner.from_config(cam).retarget((np.zeros(3), np.zeros(3), np.zeros(3)), quat_from_euler([0, 0, -1.4], "ZYX"))
