@@ -173,8 +173,9 @@ def _governed(profiles: Profiles, state, rates):
 
 class OnlinePlanner:
     """Re-plans from the current commanded joint state, every tick if need be, for a
-    controller.planner.Planner (its gimbal, limits, boresight; `fraction` of the rate limits is
-    planned with). Not thread-safe: one per controller thread."""
+    controller.planner.Planner (its gimbal, limits and boresight as they are now; `fraction` of the
+    rate limits is planned with). to_orientation and to_rate keep ruckig's inputs between calls:
+    one thread plans (the control loop); clamp() may be called from any thread."""
 
     def __init__(self, planner, fraction: float = PLAN_FRACTION):
         self.planner = planner
