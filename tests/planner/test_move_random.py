@@ -1,4 +1,4 @@
-"""Seeded randomised test of Planner.move (issue 11, ruckig-style): 10,800 moves on the two
+"""Seeded randomised test of Planner.move (issue 11, ruckig-style): 21,600 moves on the two
 bundled rigs and on 24 generated rigs (yaw-pitch-roll, yaw-roll-pitch, proper Euler z-x-z and
 tilted axes a1 ⟂ a2 ⟂ a3 with a random mount, random position ranges and unequal per-joint
 velocity, acceleration and jerk limits, singularity margins from 0 to 20°).
@@ -21,13 +21,15 @@ Every case checks every property of the issue's point 1, on the full trajectory:
   section on ruckig's duration; the split's cost is unimodal);
 - a geodesic plan keeps the singularity margin, and the report names its path and why.
 Every case checks all of it on the whole trajectory (the full 1 kHz limit check too: no subset
-is needed; about 40 s of CPU here). A failure prints the rig, the case kinds and the exact input.
+is needed; about 70 s of CPU here; GIMBAL_MOVE_CASES_SCALE=10 runs 216,000). A failure prints
+the rig, the case kinds and the exact input.
 The worst duration / yardstick ratio (moves of 0.1 s and more) and the worst use of the bound are
 printed (pytest -s).
 """
 from __future__ import annotations
 
 import math
+import os
 
 import numpy as np
 import pytest
@@ -40,9 +42,11 @@ from controller.planner.joint_trajectory import measure
 from controller.rotation import angle_between, quat_from_rotvec
 
 TWO_PI = 2.0 * math.pi
-CASES_PER_BUNDLED_RIG = 1800
+# GIMBAL_MOVE_CASES_SCALE multiplies the case counts (a longer hunt than the suite's, by hand).
+SCALE = float(os.environ.get("GIMBAL_MOVE_CASES_SCALE", "1"))
+CASES_PER_BUNDLED_RIG = int(3600 * SCALE)
 GENERATED_RIGS = 24
-CASES_PER_GENERATED_RIG = 300
+CASES_PER_GENERATED_RIG = int(600 * SCALE)
 ROUND_OFF = 1e-9  # relative use of a limit allowed above 1 (the plans are exact to round-off)
 KINDS = ("anywhere", "lock", "near_lock", "stop", "wrap", "hair")
 WEIGHTS = (0.22, 0.2, 0.22, 0.13, 0.13, 0.1)
