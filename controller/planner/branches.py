@@ -1,111 +1,146 @@
-"""Branch and whole-turn choice over a whole log (a step of follow()): dynamic programming over
-0.1 s blocks of the tracked inverse branches picks, per block, the branch and the whole-turn
-offset of every joint (cost: proximity to the position stops plus a charge per change of state),
-so a limited joint unwinds where that is cheapest."""
+"""Branch and whole-turn choice over a whole log (a step of follow()): dynamic programming over 0.1 s
+blocks of the tracked inverse branches, across the log's gaps, picks per block the branch and the
+whole-turn offset of every joint. Costs are squared attitude error times duration [rad^2 s]: a block
+whose joints leave their stops costs the miss (the attitude error of clamping it, an upper bound),
+a change of state (an unwind or a branch switch) costs the error while it is made, except for the
+part that fits inside a gap, and a joint that can turn a whole turn pays to stay at or near its
+stop, so a limited joint unwinds early and where cheapest instead of resting on its stop. A joint whose range spans many turns never unwinds: it has
+one whole-turn offset for the whole log."""
 from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["choose_states", "BLOCK_S"]
+__all__ = ["choose_states", "BLOCK_S", "MULTI_TURN_SPAN_RAD"]
 
 BLOCK_S = 0.1  # [s] DP block length
-OUT_OF_LIMITS_COST = 1e3  # per block outside a stop (prohibitive, but keeps the DP solvable)
+TWO_PI = 2.0 * np.pi
+MULTI_TURN_SPAN_RAD = 4 * TWO_PI  # a joint with a wider range never unwinds
+MOVE_ERROR_RAD2 = np.pi ** 2 / 3  # mean squared attitude error while a joint turns back a whole turn
+SWITCH_COST = 0.5  # [rad^2 s] per change of state inside a piece (no chattering)
+# A joint that can turn a whole turn (a cable-wrapped yaw) is not left at its stop where a turn back
+# avoids it: its miss costs this many times the error, and its stop's zone costs PROXIMITY_COST per
+# second at the stop (about what unwinding costs every few seconds), so it unwinds early.
+STOP_WEIGHT = 1000.0
+PROXIMITY_COST = 1.0  # [rad^2] per second at a stop, falling off quadratically over the zone
+MAX_TURN_CANDIDATES = 16  # whole-turn offsets considered per branch and joint
+LEAD_IN_WEIGHT = 0.1  # the lead-in adds time, not error: its duration counts this much
 
 
-def choose_states(planner, pieces, start_theta):
-    """The branch and whole-turn offsets of every joint, sample by sample, for the gap-free pieces
-    of a log. `planner` gives limits and rate_hz; `pieces` is a list of (fam (n, 2, 3) rad: both
-    tracked branch paths (paths.track_branches), t (n,) s); `start_theta` (3,) rad or None.
-    Returns (branch: per piece an int array (n,) of the branch index, offset: per piece an array
-    (n, 3) of whole-turn offsets [rad], changes: a list of (piece, sample, branch changed, turns per
-    joint) where the state changes)."""
-    lim = planner.limits
-    lo, hi = lim.low, lim.high
+def _move_time(delta, limits):
+    """Time [s] (...) to move every joint by |delta| (..., 3) rad: the slowest joint's trapezoid."""
+    v, a = limits.velocity, limits.acceleration
+    cruise = np.abs(delta) / v + v / a
+    ramp = 2.0 * np.sqrt(np.abs(delta) / a)
+    t = np.where(np.abs(delta) * a > v * v, cruise, ramp)
+    return np.where(np.abs(delta) > 0, t, 0.0).max(axis=-1)
+
+
+def choose_states(limits, rate_hz: float, fam, valid, piece, start_theta=None):
+    """The branch and whole-turn offsets of every joint, sample by sample, for the tracked branch
+    paths fam (K, 2, 3) rad of a log on the control grid (NaN where `valid` (K,) is False, i.e. in
+    gaps; `piece` (K,) the gap-free piece of each sample). `start_theta` (3,) rad or None.
+    Returns (branch (K,) int, offset (K, 3) rad whole turns, changes: list of (sample, branch changed,
+    turns per joint) where the state changes inside a piece or across a gap)."""
+    lo, hi = limits.low, limits.high
     span = hi - lo
     zone = np.minimum(np.pi / 4, 0.25 * span)
-    rate = planner.rate_hz
-    D = max(1, int(round(BLOCK_S * rate)))
-    two_pi = 2 * np.pi
-    # Blocks: (piece index, start sample, stop sample) with min/max of each branch path.
-    blocks, bmin, bmax = [], [], []
-    for pi_, (fam, _) in enumerate(pieces):
-        n = fam.shape[0]
-        for s0 in range(0, n, D):
-            blocks.append((pi_, s0, min(n, s0 + D)))
-        nb = (n + D - 1) // D
-        pad = nb * D - n
-        f = np.concatenate((fam, np.repeat(fam[-1:], pad, axis=0))) if pad else fam
-        f = f.reshape(nb, D, 2, 3)
-        bmin.append(f.min(axis=1))
-        bmax.append(f.max(axis=1))
-    bmin = np.concatenate(bmin)  # (B, 2, 3)
-    bmax = np.concatenate(bmax)
-    first_fam = pieces[0][0][0]  # (2, 3)
-    anchor = start_theta if start_theta is not None else 0.5 * (lo + hi)
-    # Candidate whole-turn offsets per (branch, joint).
+    D = max(1, int(round(BLOCK_S * rate_hz)))
+    dt = 1.0 / rate_hz
+    K = fam.shape[0]
+    # Blocks: runs of at most D samples inside one piece.
+    blocks = []  # (start, stop, piece)
+    idx = np.flatnonzero(valid)
+    if idx.size == 0:
+        return np.zeros(K, dtype=np.int64), np.zeros((K, 3)), []
+    starts = idx[np.concatenate(([True], (np.diff(idx) > 1) | (np.diff(piece[idx]) != 0)))]
+    stops = idx[np.concatenate(((np.diff(idx) > 1) | (np.diff(piece[idx]) != 0), [True]))] + 1
+    for s0, s1 in zip(starts, stops):
+        for b0 in range(s0, s1, D):
+            blocks.append((b0, min(s1, b0 + D)))
+    B = len(blocks)
+    bmin = np.empty((B, 2, 3))
+    bmax = np.empty((B, 2, 3))
+    dur = np.empty(B)
+    for i, (s0, s1) in enumerate(blocks):
+        f = fam[s0:s1]
+        bmin[i], bmax[i] = f.min(axis=0), f.max(axis=0)
+        dur[i] = (s1 - s0) * dt
+    first = fam[idx[0]]  # (2, 3)
+    anchor = np.asarray(start_theta, dtype=float) if start_theta is not None else 0.5 * (lo + hi)
     ks = {}
     for b in range(2):
         for j in range(3):
-            k0 = int(round((anchor[j] - first_fam[b, j]) / two_pi))
-            cand = []
-            for k in range(k0 - 3, k0 + 4):
-                inside = (bmin[:, b, j] + two_pi * k >= lo[j]) & (bmax[:, b, j] + two_pi * k <= hi[j])
-                if inside.any():
-                    cand.append(k)
-            if not cand:
-                cand = [k0]
-            if span[j] > 4 * two_pi:  # multi-turn joint: never needs unwinding
-                cand = [min(cand, key=lambda k: abs(k - k0))]
-            ks[b, j] = cand
+            k0 = int(round((anchor[j] - first[b, j]) / TWO_PI))
+            if span[j] > MULTI_TURN_SPAN_RAD:
+                ks[b, j] = [k0]
+                continue
+            k_lo = int(np.ceil((lo[j] - bmax[:, b, j].max()) / TWO_PI))
+            k_hi = int(np.floor((hi[j] - bmin[:, b, j].min()) / TWO_PI))
+            cand = [k for k in range(k_lo, k_hi + 1)
+                    if np.any((bmin[:, b, j] + TWO_PI * k >= lo[j]) & (bmax[:, b, j] + TWO_PI * k <= hi[j]))]
+            cand = sorted(set(cand) | {k0}, key=lambda k: abs(k - k0))[:MAX_TURN_CANDIDATES]
+            ks[b, j] = sorted(cand)
     states = [(b, k1, k2, k3) for b in range(2) for k1 in ks[b, 0] for k2 in ks[b, 1] for k3 in ks[b, 2]]
-    S = len(states)
     st = np.array(states)
-    # Block penalties (B, S).
-    pen = np.zeros((bmin.shape[0], S))
+    S = len(states)
+    # Block penalties (B, S) [rad^2 s].
+    pen = np.zeros((B, S))
     for si, (b, *k) in enumerate(states):
         for j in range(3):
-            mn = bmin[:, b, j] + two_pi * k[j]
-            mx = bmax[:, b, j] + two_pi * k[j]
-            out = (mn < lo[j]) | (mx > hi[j])
-            d = np.minimum(hi[j] - mx, mn - lo[j])
-            p = np.where(d < zone[j], ((zone[j] - np.maximum(d, 0.0)) / zone[j]) ** 2, 0.0)
-            pen[:, si] += np.where(out, OUT_OF_LIMITS_COST, p)
-    # Transition cost: time to move between the states, in blocks, plus a fixed charge.
-    dt_block = D / rate
-    vel = lim.velocity
-    delta = np.abs(two_pi * (st[:, None, 1:] - st[None, :, 1:]))  # (S, S, 3)
-    branch_change = (st[:, None, 0] != st[None, :, 0])[..., None] * np.pi
-    move_time = ((delta + branch_change) / vel).max(axis=-1)
-    trans = np.where(move_time > 0, 5.0 + move_time / dt_block, 0.0)
-    trans_gap = 0.1 * trans
+            mn = bmin[:, b, j] + TWO_PI * k[j]
+            mx = bmax[:, b, j] + TWO_PI * k[j]
+            miss = np.maximum(np.maximum(lo[j] - mn, mx - hi[j]), 0.0)
+            turns = span[j] >= TWO_PI
+            pen[:, si] += (STOP_WEIGHT if turns else 1.0) * miss * miss * dur
+            if turns and span[j] <= MULTI_TURN_SPAN_RAD:
+                d = np.maximum(np.minimum(hi[j] - mx, mn - lo[j]), 0.0)
+                pen[:, si] += PROXIMITY_COST * np.where(d < zone[j], ((zone[j] - d) / zone[j]) ** 2, 0.0) * dur
+    # Only states that are the cheapest in some block (or the start's) can be on the best path
+    # worth taking: keep those (a camera gimbal's many turn offsets reduce to a few).
+    lead = np.zeros(S)
     if start_theta is not None:
-        vals = np.array([[first_fam[b, j] + two_pi * k[j] for j in range(3)] for b, *k in states])
-        cost = (np.abs(vals - start_theta) / vel).max(axis=1) / dt_block
-    else:
-        cost = np.zeros(S)
-    cost = cost + pen[0]
-    B = len(blocks)
+        vals = np.array([[first[b, j] + TWO_PI * k[j] for j in range(3)] for b, *k in states])
+        lead = LEAD_IN_WEIGHT * _move_time(vals - anchor, limits)
+    keep = np.zeros(S, dtype=bool)
+    keep[np.argmin(pen, axis=1)] = True
+    keep[int(np.argmin(lead + pen[0]))] = True
+    if not keep.all():
+        states = [x for x, k_ in zip(states, keep) if k_]
+        st, pen, lead, S = st[keep], pen[:, keep], lead[keep], int(keep.sum())
+    # Transition costs (S, S): the error while moving from one state to the other.
+    turns = TWO_PI * (st[None, :, 1:] - st[:, None, 1:])
+    branch_change = (st[:, None, 0] != st[None, :, 0])[..., None] * np.pi
+    move = _move_time(turns + branch_change, limits)
+    trans = np.where(move > 0, SWITCH_COST + MOVE_ERROR_RAD2 * move, 0.0)
+    cost = lead + pen[0]
     back = np.zeros((B, S), dtype=np.int32)
-    back[0] = np.arange(S)
-    if S > 1:
+    if S > 1 and (np.ptp(pen, axis=1).any() or start_theta is not None):
+        cols = np.arange(S)
         for i in range(1, B):
-            tr = trans_gap if blocks[i][0] != blocks[i - 1][0] else trans
+            if piece[blocks[i][0]] != piece[blocks[i - 1][0]]:
+                gap = (blocks[i][0] - blocks[i - 1][1] + 1) * dt
+                tr = np.where(move > 0, MOVE_ERROR_RAD2 * np.maximum(move - gap, 0.0), 0.0)
+            else:
+                tr = trans
             tot = cost[:, None] + tr
             arg = np.argmin(tot, axis=0)
             back[i] = arg
-            cost = tot[arg, np.arange(S)] + pen[i]
-    path = np.zeros(B, dtype=np.int64)
-    path[-1] = int(np.argmin(cost))
-    for i in range(B - 1, 0, -1):
-        path[i - 1] = back[i, path[i]]
-    branch = [np.zeros(fam.shape[0], dtype=np.int64) for fam, _ in pieces]
-    offset = [np.zeros((fam.shape[0], 3)) for fam, _ in pieces]
+            cost = tot[arg, cols] + pen[i]
+        path = np.zeros(B, dtype=np.int64)
+        path[-1] = int(np.argmin(cost))
+        for i in range(B - 1, 0, -1):
+            path[i - 1] = back[i, path[i]]
+    else:
+        path = np.full(B, int(np.argmin(cost)), dtype=np.int64)
+    branch = np.zeros(K, dtype=np.int64)
+    offset = np.zeros((K, 3))
     changes = []
-    for i, (pi_, s0, s1) in enumerate(blocks):
+    for i, (s0, s1) in enumerate(blocks):
         b, *k = states[path[i]]
-        branch[pi_][s0:s1] = b
-        offset[pi_][s0:s1] = two_pi * np.array(k)
-        if i > 0 and path[i] != path[i - 1] and blocks[i - 1][0] == pi_:
+        branch[s0:s1] = b
+        offset[s0:s1] = TWO_PI * np.array(k)
+        if i > 0 and path[i] != path[i - 1]:
             pb, *pk = states[path[i - 1]]
-            changes.append((pi_, s0, b != pb, [k[j] - pk[j] for j in range(3)]))
+            changes.append((s0, b != pb, [k[j] - pk[j] for j in range(3)]))
+    # gap samples carry the state after the gap (their reference is a bridge)
     return branch, offset, changes

@@ -10,7 +10,7 @@ from controller.planner.limits import Limits
 from controller.planner.transitions import RATE_MARGIN
 
 __all__ = ["feasibility_codes", "OK", "VELOCITY", "ACCELERATION", "JERK", "POSITION", "JUMP", "CODE_NAMES",
-           "JUMP_TOLERANCE_RAD"]
+           "JUMP_TOLERANCE_RAD", "position_jumps", "BIG_JUMP_RAD", "piece_codes"]
 
 OK, VELOCITY, ACCELERATION, JERK, POSITION, JUMP = 0, 1, 2, 3, 4, 5
 CODE_NAMES = {VELOCITY: "velocity", ACCELERATION: "acceleration", JERK: "jerk", POSITION: "position",
@@ -18,6 +18,23 @@ CODE_NAMES = {VELOCITY: "velocity", ACCELERATION: "acceleration", JERK: "jerk", 
 # A position step this far [rad] from what the sampled velocities explain is a jump (an unwind, a
 # branch switch, or a rate that is infinite at the lock).
 JUMP_TOLERANCE_RAD = 1e-2
+# A step this far [rad] from what the velocities explain is a discontinuity of the reference itself
+# (a whole turn, a branch switch), not fast motion: it is crossed by one transition, never smoothed.
+BIG_JUMP_RAD = 0.3
+
+
+def position_jumps(th, thd, dt, tolerance=BIG_JUMP_RAD):
+    """(n, 3) bool: both samples of each step of th (n, 3) [rad] that is more than `tolerance` rad
+    from the trapezoid of its velocities thd (n, 3) [rad/s] (non-finite velocities count as 0)."""
+    n = th.shape[0]
+    out = np.zeros((n, 3), dtype=bool)
+    if n < 2:
+        return out
+    v = np.where(np.isfinite(thd), thd, 0.0)
+    big = np.abs(np.diff(th, axis=0) - 0.5 * dt * (v[1:] + v[:-1])) > tolerance
+    out[1:] |= big
+    out[:-1] |= big
+    return out
 
 
 def feasibility_codes(limits: Limits, th, thd, thdd, dt):
@@ -47,4 +64,18 @@ def feasibility_codes(limits: Limits, th, thd, thdd, dt):
     else:
         code[~finite] = JUMP
     code[(code == OK) & ((th < limits.low) | (th > limits.high))] = POSITION
+    return code
+
+
+def piece_codes(limits: Limits, piece, th, thd, thdd, dt):
+    """feasibility_codes (K, 3) of each gap-free piece of a reference on the grid (`piece` (K,) the
+    piece of each sample, -1 in gaps, where the code is OK: gaps are bridged separately)."""
+    code = np.zeros(th.shape, dtype=np.int8)
+    idx = np.flatnonzero(piece >= 0)
+    if idx.size == 0:
+        return code
+    cuts = np.flatnonzero((np.diff(idx) > 1) | (np.diff(piece[idx]) != 0)) + 1
+    for part in np.split(idx, cuts):
+        a, b = int(part[0]), int(part[-1]) + 1
+        code[a:b] = feasibility_codes(limits, th[a:b], thd[a:b], thdd[a:b], dt)
     return code

@@ -10,7 +10,7 @@ import numpy as np
 from controller.kinematics import Gimbal
 from controller.rotation import wrap_angle
 
-__all__ = ["track_branches", "joint_rates", "align_to"]
+__all__ = ["track_branches", "joint_rates", "align_to", "LOCKED_MARGIN"]
 
 LOCKED_MARGIN = 1e-6  # [rad] below this only t1 +- t3 is meaningful
 

@@ -97,14 +97,18 @@ class Planner:
         """
         return plan_move(self, start_theta, target_q, jerk_limited)
 
-    def follow(self, times, quats, start_theta=None):
-        """Follow a timed orientation sequence (a log) at the control rate.
+    def follow(self, times, quats, start_theta=None, *, max_speed: float = 1.0):
+        """Follow a timed orientation sequence (a log) on its own clock at the control rate.
 
         times (N,) s strictly increasing; quats (N, 4) payload -> base (sign irrelevant);
-        start_theta (3,) rad at rest, or None to start on the first sample. Returns
-        (JointTrajectory, PlanReport); see controller.planner.follow for the method.
+        start_theta (3,) rad at rest, or None to start on the first sample. `max_speed` caps the
+        report's max_exact_speed (the playback speed, relative to `times`, up to which the whole
+        log is followed within 0.05 deg). Returns (JointTrajectory, PlanReport); see
+        controller.planner.follow for the method.
         """
-        return follow(self, times, quats, start_theta)
+        if not (isinstance(max_speed, (int, float)) and max_speed > 0 and np.isfinite(max_speed)):
+            raise ValueError(f"follow: max_speed must be a positive number, got {max_speed!r}")
+        return follow(self, times, quats, start_theta, float(max_speed))
 
     def retarget(self, state, target_q):
         """From a moving state (theta, theta_dot, theta_ddot) (each (3,) rad, rad/s, rad/s^2) to rest

@@ -1,354 +1,468 @@
-"""Making an infeasible joint reference feasible (a step of follow()): the non-causal repair of each
-infeasible window by a ruckig transition between reference states (per joint, and near the lock
-for the outer and inner joints together), and the causal ruckig chaser as the fallback for the
-windows the repair cannot fit."""
+"""Making an infeasible joint reference feasible (a step of follow()), one joint at a time, left to
+right, on the log's own clock. Where the reference is feasible it is the output, bit for bit. Each
+infeasible stretch (and each gap) is a window between two exact reference states; inside it a chain
+of jerk-limited ruckig segments, re-planned every CHAIN_STEP samples, runs from the state at the
+window's start to the guide's state (smoothing.choose_guide) CHAIN_STEP samples later, and to the
+exact reference state at the window's end. A segment that cannot arrive in its time is followed for
+its time (it heads for its target as fast as the limits allow) and the next one starts from where
+it got. A window whose chain has not caught the reference by its end goes on after it, aiming at
+the reference itself, until it has (the catch-up after a gap whose bridge cannot fit, or after a
+stretch too fast to follow). A joint that spans many turns slips whole turns while it is behind:
+it aims at the nearest copy of its reference, never unwinding what it lost.
+
+Every segment keeps the velocity limit and the planning fractions of the acceleration and jerk
+limits (transitions.planning_limits), so the quintic interpolation of the control-rate samples,
+checked at 1 kHz, stays inside the full limits; position, velocity and acceleration are continuous.
+"""
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass, field
 
 import numpy as np
 import ruckig
 
-from controller.planner.feasibility import feasibility_codes
-from controller.planner.joint_trajectory import peak_interval_jerk
+from controller.planner.feasibility import OK, piece_codes, position_jumps
 from controller.planner.limits import Limits
-from controller.planner.transitions import JERK_PLANNING_FRACTION, planning_limits, target_rates
+from controller.planner.lock_pass import repair_lock_passes
+from controller.planner.smoothing import blend_weights, choose_guide, smooth_run, smoothed
+from controller.planner.transitions import ACC_PLANNING_FRACTION, JERK_PLANNING_FRACTION, planning_limits, target_rates
+from controller.planner.zero_phase import smooth_reference
 
-__all__ = ["repair", "chase", "POINTING_WEIGHT"]
+__all__ = ["chain_joint", "JointWindows", "ChainResult", "CHAIN_STEP", "evaluate_segments", "repair_reference",
+           "Repaired", "runs", "make_feasible"]
 
-CATCH_POS, CATCH_VEL, CATCH_ACC = 1e-7, 1e-5, 1e-3  # chaser has rejoined the reference (rad, /s, /s^2)
-HORIZON_S = 0.3  # [s] the tracking filter aims this far ahead of the reference
-TARGET_ACC_GAIN = 1.0  # the reference is smoothed first, so its accelerations are meaningful targets
-
-
-# --- non-causal repair of the infeasible windows ----------------------------------------------------
-#
-# Offline the whole reference is known, so an infeasible stretch of one joint is replaced by a
-# jerk-limited, time-optimal ruckig transition from the reference state some margin before it to the
-# reference state some margin after it, taking exactly the reference's time over that span. The
-# span grows until the transition fits; the output then rejoins the reference exactly and the error
-# is confined to the span. Joints are repaired independently: a joint whose reference is feasible
-# stays exact (on a rig whose inner axis is the boresight, an infeasible inner joint therefore
-# costs roll only, never pointing). Near the lock a coupled repair of the outer and inner joints
-# is also tried (see `_repair`), and per stretch the one with less error, pointing first, is kept.
-
-# Choosing between repairs, pointing error counts this many times the orientation error.
-POINTING_WEIGHT = 10.0
-REPAIR_MARGIN = 2  # [samples] initial margin each side of an infeasible run
-REPAIR_GROWTH = 1.3  # margin growth per failed attempt (at least the missing time)
-REPAIR_MAX_TRIES = 60
+CHAIN_STEP = 4  # [samples] between the waypoints of a chain
+HORIZONS = (1, 2, 4)
+DIRECT_REACH = 120  # [samples] a stretch is crossed by one transition when one fits this far around it
+JUMP_REACH = 600  # [samples] how far around a discontinuity its transition may reach
+DIRECT_MAX_RUN = 30  # [samples] longer stretches (other than a discontinuity) are followed along a guide
+DIRECT_MAX_WINDOW = 100  # [samples] and so are those whose transition would be longer than this  # [waypoints] ahead a chain that cannot make the next one aims
+TWO_PI = 2.0 * math.pi
 
 
-def _plan_1dof(p0, v0, a0, p1, v1, a1, vmax, amax, jmax, T):
-    """One-joint ruckig trajectory from state 0 to state 1 taking at least T s, or None."""
-    inp = ruckig.InputParameter(1)
-    inp.current_position = [float(p0)]
-    inp.current_velocity = [float(v0)]
-    inp.current_acceleration = [float(a0)]
-    inp.target_position = [float(p1)]
-    inp.target_velocity = [float(v1)]
-    inp.target_acceleration = [float(a1)]
-    inp.max_velocity = [float(vmax)]
-    inp.max_acceleration = [float(amax)]
-    inp.max_jerk = [float(jmax)]
-    inp.minimum_duration = float(T)
-    traj = ruckig.Trajectory(1)
-    try:
-        res = ruckig.Ruckig(1).calculate(inp, traj)
-    except ruckig.RuckigError:
-        return None
-    if res not in (ruckig.Result.Working, ruckig.Result.Finished):
-        return None
-    return traj
+@dataclass
+class JointWindows:
+    """The windows of one joint, sorted and disjoint: (a, b) inclusive sample indices of the exact
+    reference states they start and end on; `jumps` [(start, end)] spans a chain crosses in one
+    segment, never aiming inside: the gaps (their last sample before and first after) and the
+    stretches whose reference jumps (an unwind, a branch switch, the lock)."""
+
+    windows: list
+    jumps: list = field(default_factory=list)
 
 
-def _v_state_ok(v, a, vv, av):
-    return abs(v) <= vv and abs(a) <= av
+@dataclass
+class ChainResult:
+    """One joint's output: p, v, a (K,) and `replaced` (K,) bool (not the reference); `slips`
+    [(sample, turns)] where a multi-turn joint took another copy of its reference; `late`
+    [(window start, window end, sample caught)] for windows caught only after their end."""
+
+    p: np.ndarray
+    v: np.ndarray
+    a: np.ndarray
+    replaced: np.ndarray
+    slips: list = field(default_factory=list)
+    late: list = field(default_factory=list)
 
 
-def _repair_coupled(limits: Limits, th, thd, thdd, bad, lock, dt):
-    """Near the lock, repair the outer and inner joints together: over each run of samples where
-    either is infeasible (and `lock` (n,) names the nearer lock, s = +-1), keep u = t1 + s t3 (the
-    combination that sets the orientation there) exactly on the reference and replace v = t1 - s t3
-    (whose effect scales with the margin) by a ruckig transition between reference states, planned
-    with what joint 1's and 3's limits leave after u (|u' +- v'| / 2 within each). The result is
-    checked against the full limits; a run that does not fit is left to the per-joint repair.
-    Returns (theta, theta_dot, theta_ddot, replaced (n, 3), covered (n,) bool: samples a coupled
-    transition owns, anchors excluded)."""
-    n = th.shape[0]
-    out_p, out_v, out_a = th.copy(), thd.copy(), thdd.copy()
-    replaced = np.zeros((n, 3), dtype=bool)
-    covered = np.zeros(n, dtype=bool)
-    b13 = (bad[:, 0] | bad[:, 2]) & (lock != 0)
-    if not b13.any():
-        return out_p, out_v, out_a, replaced, covered
+class _Planner1:
+    """One reusable single-joint ruckig set-up with the planning limits of a joint."""
+
+    def __init__(self, vmax, amax, jmax):
+        self.inp = ruckig.InputParameter(1)
+        self.inp.max_velocity = [float(vmax)]
+        self.inp.max_acceleration = [float(amax)]
+        self.inp.max_jerk = [float(jmax)]
+        self.otg = ruckig.Ruckig(1)
+        self.traj = ruckig.Trajectory(1)
+
+    def plan(self, p0, v0, a0, p1, v1, a1, T):
+        """A trajectory (a new ruckig.Trajectory) from (p0, v0, a0) to (p1, v1, a1) taking at least T s."""
+        inp = self.inp
+        inp.current_position = [p0]
+        inp.current_velocity = [v0]
+        inp.current_acceleration = [a0]
+        inp.target_position = [p1]
+        inp.target_velocity = [v1]
+        inp.target_acceleration = [a1]
+        inp.minimum_duration = T
+        traj = ruckig.Trajectory(1)
+        for fallback in range(3):
+            try:
+                result = self.otg.calculate(inp, traj)
+            except ruckig.RuckigError:
+                result = None
+            if result in (ruckig.Result.Working, ruckig.Result.Finished):
+                return traj
+            # a target state ruckig cannot reach in one profile: aim at rest there, then just there
+            inp.target_acceleration = [0.0]
+            if fallback == 1:
+                inp.target_velocity = [0.0]
+        raise ValueError(f"follow: ruckig could not plan a segment from ({p0:.6g}, {v0:.6g}, {a0:.6g}) to "
+                         f"({p1:.6g}, {v1:.6g}, {a1:.6g}) in {T:.4g} s")
+
+
+def evaluate_segments(segs, dt):
+    """Sample the ruckig segments `segs` [(first sample k0, count n, trajectory)] at k0 + 1 .. k0 + n
+    (times dt, 2 dt, ... after each segment's start): (sample indices (M,), p, v, a (M,)). Piecewise
+    cubic from each profile's phases, vectorised; a profile with a brake or acceleration pre-phase
+    is sampled with ruckig itself."""
+    slow_idx, slow_vals = [], []
+    idx, starts, phases, seg_of, tau = [], [], [], [], []
+    for k0, n, traj in segs:
+        prof = traj.profiles[0][0]
+        local = np.arange(1, n + 1) * dt
+        if prof.brake.duration > 0.0 or prof.accel.duration > 0.0:
+            slow_idx.append(k0 + np.arange(1, n + 1))
+            slow_vals.append(np.array([[x[0] for x in traj.at_time(float(t))] for t in local]))
+            continue
+        # seven jerk phases, then (past the end) the end state at constant acceleration, as ruckig does
+        starts.append(np.concatenate(([0.0], np.cumsum(prof.t))))
+        phases.append((prof.p, prof.v, prof.a, list(prof.j) + [0.0]))
+        seg_of.append(np.full(n, len(starts) - 1))
+        tau.append(local)
+        idx.append(k0 + np.arange(1, n + 1))
+    out_idx, out = [], []
+    if starts:
+        S = np.array(starts)
+        P, V, A, Jk = (np.array([ph[i] for ph in phases]) for i in range(4))
+        seg = np.concatenate(seg_of)
+        tt = np.concatenate(tau)
+        ph = np.clip((tt[:, None] >= S[seg]).sum(axis=1) - 1, 0, 7)
+        d = tt - S[seg, ph]
+        jk, a0, v0, p0 = Jk[seg, ph], A[seg, ph], V[seg, ph], P[seg, ph]
+        out_idx.append(np.concatenate(idx))
+        out.append(np.stack((p0 + d * (v0 + d * (0.5 * a0 + d * jk / 6.0)), v0 + d * (a0 + 0.5 * d * jk), a0 + d * jk),
+                            axis=1))
+    if slow_idx:
+        out_idx += slow_idx
+        out += slow_vals
+    if not out_idx:
+        return np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros(0), np.zeros(0)
+    vals = np.concatenate(out)
+    return np.concatenate(out_idx), vals[:, 0], vals[:, 1], vals[:, 2]
+
+
+def _waypoint(w: int, h: int, stop: int, jump_after: dict, jumps) -> int:
+    """The sample h waypoints after w: CHAIN_STEP samples each, never past `stop` (the window's end,
+    or after it the next window's start) and never inside a jump (the first waypoint from a jump's
+    start is its end)."""
+    if w in jump_after:
+        return min(jump_after[w] + (h - 1) * CHAIN_STEP, max(stop, jump_after[w]))
+    nxt = min(w + h * CHAIN_STEP, stop)
+    for s, e in jumps:
+        if w < s < nxt:
+            return s
+        if s < nxt < e:
+            return e if s <= w else s
+    return nxt
+
+
+def chain_joint(limits: Limits, j: int, p_ref, v_ref, a_ref, guide, anchorable, windows: JointWindows, dt,
+                multi_turn: bool, start=None) -> ChainResult:
+    """Joint j's output over the log (see the module docstring). p_ref, v_ref, a_ref (K,) its
+    reference [rad, rad/s, rad/s^2]; guide (K,) the positions to aim at inside windows (the reference
+    elsewhere); anchorable (K,) bool: feasible reference states a chain may end on; `windows`;
+    `multi_turn`: the joint may slip whole turns; `start` (p, v, a) the state at sample 0 when a
+    window starts there (default the reference's, clipped to what ruckig can hold)."""
+    K = p_ref.shape[0]
     pl = planning_limits(limits)
-    vm = float(min(pl.velocity[0], pl.velocity[2]))
-    am = float(min(pl.acceleration[0], pl.acceleration[2]))
-    jm = float(min(pl.jerk[0], pl.jerk[2]))
-    finite = np.isfinite(thd[:, [0, 2]]).all(axis=1) & np.isfinite(thdd[:, [0, 2]]).all(axis=1)
-    anchors = np.flatnonzero(~bad[:, 0] & ~bad[:, 2] & finite)
-    edges = np.flatnonzero(np.diff(np.concatenate(([0], b13.astype(np.int8), [0]))))
-    last_b = -1
-    for s, e in zip(edges[::2], edges[1::2]):
-        if e - 1 < last_b:
-            continue
-        sg = float(lock[s:e][lock[s:e] != 0][0])
-        m = REPAIR_MARGIN
-        for _ in range(REPAIR_MAX_TRIES):
-            k = np.searchsorted(anchors, s - m, side="right") - 1
-            a = int(anchors[k]) if k >= 0 else -1
-            k = np.searchsorted(anchors, e - 1 + m, side="left")
-            b = int(anchors[k]) if k < anchors.size else -1
-            if a < 0 or b < 0 or a < last_b:
-                break  # no reference state to start or end on: per joint
-            sl = slice(a, b + 1)
-            U = th[sl, 0] + sg * th[sl, 2]
-            Ud = thd[sl, 0] + sg * thd[sl, 2]
-            Udd = thdd[sl, 0] + sg * thdd[sl, 2]
-            if not (np.isfinite(Ud).all() and np.isfinite(Udd).all()):
-                break
-            ju = float(peak_interval_jerk(U[:, None], Ud[:, None], Udd[:, None], dt).max()) if b > a else 0.0
-            vv = 2 * vm - float(np.abs(Ud).max())
-            av = 2 * am - float(np.abs(Udd).max())
-            jv = JERK_PLANNING_FRACTION * (2 * limits.jerk[[0, 2]].min() - ju)
-            v0, v1 = th[a, 0] - sg * th[a, 2], th[b, 0] - sg * th[b, 2]
-            vd0, vd1 = thd[a, 0] - sg * thd[a, 2], thd[b, 0] - sg * thd[b, 2]
-            vdd0, vdd1 = thdd[a, 0] - sg * thdd[a, 2], thdd[b, 0] - sg * thdd[b, 2]
-            traj = None
-            if min(vv, av, jv) > 0.05 * min(vm, am, jm) and _v_state_ok(vd0, vdd0, vv, av) and _v_state_ok(vd1, vdd1, vv, av):
-                traj = _plan_1dof(v0, vd0, vdd0, v1, vd1, vdd1, vv, av, jv, (b - a) * dt)
-            fits = traj is not None and traj.duration <= (b - a) * dt + 1e-9
-            if fits:
-                ts = np.arange(b - a + 1) * dt
-                ts[-1] = min(ts[-1], traj.duration)
-                vals = np.array([traj.at_time(float(x)) for x in ts])[:, :, 0]
-                Vp, Vd, Vdd = vals[:, 0], vals[:, 1], vals[:, 2]
-                Vp[0], Vd[0], Vdd[0] = v0, vd0, vdd0
-                Vp[-1], Vd[-1], Vdd[-1] = v1, vd1, vdd1
-                cp = np.stack((0.5 * (U + Vp), sg * 0.5 * (U - Vp)), axis=1)
-                cv = np.stack((0.5 * (Ud + Vd), sg * 0.5 * (Ud - Vd)), axis=1)
-                ca = np.stack((0.5 * (Udd + Vdd), sg * 0.5 * (Udd - Vdd)), axis=1)
-                cp[0], cv[0], ca[0] = th[a, [0, 2]], thd[a, [0, 2]], thdd[a, [0, 2]]
-                cp[-1], cv[-1], ca[-1] = th[b, [0, 2]], thd[b, [0, 2]], thdd[b, [0, 2]]
-                lo_, hi_ = max(a - 1, 0), min(b + 2, n)
-                tp, tv_, ta_ = out_p[lo_:hi_].copy(), out_v[lo_:hi_].copy(), out_a[lo_:hi_].copy()
-                tp[a - lo_:b + 1 - lo_, [0, 2]] = cp
-                tv_[a - lo_:b + 1 - lo_, [0, 2]] = cv
-                ta_[a - lo_:b + 1 - lo_, [0, 2]] = ca
-                code = feasibility_codes(limits, tp, tv_, ta_, dt)
-                fits = not np.any(code[:, [0, 2]] != 0)
-            if fits:
-                out_p[sl, 0], out_p[sl, 2] = cp[:, 0], cp[:, 1]
-                out_v[sl, 0], out_v[sl, 2] = cv[:, 0], cv[:, 1]
-                out_a[sl, 0], out_a[sl, 2] = ca[:, 0], ca[:, 1]
-                replaced[a + 1:b, 0] = replaced[a + 1:b, 2] = True
-                covered[a + 1:b] = True
-                last_b = b
-                break
-            miss = 0 if traj is None else max(0.0, traj.duration - (b - a) * dt)
-            m = max(int(m * REPAIR_GROWTH) + 1, m + int(math.ceil(0.5 * miss / dt)))
-            if a == anchors[0] and b == anchors[-1]:
-                break
-    return out_p, out_v, out_a, replaced, covered
-
-
-def repair(limits: Limits, th, thd, thdd, bad, start, dt, lock=None, score=None):
-    """Make the joint reference th, thd, thdd (n, 3) [rad, rad/s, rad/s^2, spacing dt s] feasible
-    where `bad` (n, 3) marks infeasible samples per joint: each bad run is replaced by a ruckig
-    transition between reference states that takes the reference's own time (per joint; near the
-    lock, where `lock` (n,) is +-1 (see smoothing.lock_side), also the outer and inner joints
-    together), and per stretch where either leaves the reference the one with the smaller
-    `score(theta (m, 3), slice)` (a sum of squared errors) is kept. `start` = (theta, theta_dot,
-    theta_ddot) (3,) each, the state at sample 0 when it is bad.
-    Returns (theta, theta_dot, theta_ddot, replaced (n, 3) bool, failed (n, 3) bool: runs no
-    transition fits, left to `chase`)."""
-    base = _repair_joints(limits, th, thd, thdd, bad, start, dt)
-    if lock is None or score is None or not np.any(lock != 0) or not bad.any():
-        return base
-    coup = _repair_pair(limits, th, thd, thdd, bad, start, dt, lock)
-    if coup is None:
-        return base
-    out_p, out_v, out_a, replaced, failed = (x.copy() for x in base)
-    diff = base[3].any(axis=1) | coup[3].any(axis=1) | base[4].any(axis=1) | coup[4].any(axis=1)
-    edges = np.flatnonzero(np.diff(np.concatenate(([0], diff.astype(np.int8), [0]))))
-    for s, e in zip(edges[::2], edges[1::2]):
-        sl = slice(s, e)
-        if np.array_equal(base[0][sl], coup[0][sl]):
-            continue
-        if score(coup[0][sl], sl) < score(base[0][sl], sl):
-            for dst, src_ in zip((out_p, out_v, out_a, replaced, failed), coup):
-                dst[sl] = src_[sl]
-    return out_p, out_v, out_a, replaced, failed
-
-
-def _repair_pair(limits: Limits, th, thd, thdd, bad, start, dt, lock):
-    """Coupled repair near the lock (`_repair_coupled`), then `_repair_joints` for the rest; None
-    when no coupled transition was made."""
-    cp, cv, ca, rep_c, covered = _repair_coupled(limits, th, thd, thdd, bad, lock, dt)
-    if not covered.any():
-        return None
-    rest = bad.copy()
-    rest[covered, 0] = rest[covered, 2] = False
-    # inside a coupled transition the state is not the reference: never an anchor for joints 1, 3
-    blocked = np.zeros_like(bad)
-    blocked[covered, 0] = blocked[covered, 2] = True
-    out_p, out_v, out_a, replaced, failed = _repair_joints(limits, cp, cv, ca, rest, start, dt, blocked)
-    return out_p, out_v, out_a, replaced | rep_c, failed
-
-
-def _repair_joints(limits: Limits, th, thd, thdd, bad, start, dt, blocked=None):
-    """Replace each run of `bad` (n, 3) per joint by a ruckig transition between reference states
-    (see above). `start` is the state used at sample 0 when it is bad. Returns the output
-    (theta, theta_dot, theta_ddot), a mask (n, 3) of replaced samples and a mask (n, 3) of
-    runs that could not be repaired (left to the causal chaser)."""
-    n = th.shape[0]
-    out_p, out_v, out_a = th.copy(), thd.copy(), thdd.copy()
-    replaced = np.zeros((n, 3), dtype=bool)
-    failed = np.zeros((n, 3), dtype=bool)
-    if not bad.any():
-        return out_p, out_v, out_a, replaced, failed
-    pl = planning_limits(limits)
-    vmax, amax, jmax = pl.velocity, pl.acceleration, pl.jerk
-    fin_v = np.where(np.isfinite(thd), thd, 0.0)
-    fin_a = np.where(np.isfinite(thdd), thdd, 0.0)
-    tv, ta = target_rates(pl, fin_v, fin_a)
-    anchor = ~bad & (tv == thd) & (ta == thdd)
-    if blocked is not None:
-        anchor &= ~blocked
-    sv, sa = target_rates(pl, np.asarray(start[1], dtype=float), np.asarray(start[2], dtype=float))
-    for j in range(3):
-        b_j = bad[:, j]
-        if not b_j.any():
-            continue
-        edges = np.flatnonzero(np.diff(np.concatenate(([0], b_j.astype(np.int8), [0]))))
-        runs = list(zip(edges[::2], edges[1::2]))  # [s, e): bad samples s..e-1
-        anchors = np.flatnonzero(anchor[:, j])
-        patches = []  # (a, b) accepted, sorted, disjoint
-        for s, e in runs:
-            if patches and e - 1 < patches[-1][1]:
-                continue  # covered by the previous patch
-            m = REPAIR_MARGIN
-            lo_a, hi_b = s, e - 1
-            for _ in range(REPAIR_MAX_TRIES):
-                k = np.searchsorted(anchors, lo_a - m, side="right") - 1
-                a = int(anchors[k]) if k >= 0 else 0
-                k = np.searchsorted(anchors, hi_b + m, side="left")
-                b = int(anchors[k]) if k < anchors.size else n - 1
-                if patches and a < patches[-1][1]:  # overlaps the previous patch: re-plan the union
-                    a = patches[-1][0]
-                T = (b - a) * dt
-                if a == 0 and not anchor[0, j]:
-                    p0, v0, a0 = start[0][j], sv[j], sa[j]
-                else:
-                    p0, v0, a0 = th[a, j], thd[a, j], thdd[a, j]
-                traj = _plan_1dof(p0, v0, a0, th[b, j], tv[b, j], ta[b, j], vmax[j], amax[j], jmax[j], T) if T > 0 else None
-                fits = traj is not None and traj.duration <= T + 1e-9
-                if fits:
-                    ext = traj.position_extrema[0]
-                    fits = ext.min >= limits.low[j] and ext.max <= limits.high[j]
-                if fits:
-                    if patches and a == patches[-1][0]:
-                        patches.pop()
-                    patches.append((a, b))
-                    ts = np.arange(b - a + 1) * dt
-                    ts[-1] = min(ts[-1], traj.duration)
-                    vals = np.array([traj.at_time(float(x)) for x in ts])[:, :, 0]  # (M, 3)
-                    out_p[a:b + 1, j], out_v[a:b + 1, j], out_a[a:b + 1, j] = vals[:, 0], vals[:, 1], vals[:, 2]
-                    if anchor[a, j]:
-                        out_p[a, j], out_v[a, j], out_a[a, j] = th[a, j], thd[a, j], thdd[a, j]
-                    if anchor[b, j]:
-                        out_p[b, j], out_v[b, j], out_a[b, j] = th[b, j], thd[b, j], thdd[b, j]
-                    replaced[a + 1:b, j] = True
-                    replaced[a, j] |= not anchor[a, j]
-                    replaced[b, j] |= not anchor[b, j]
-                    break
-                if a == 0 and b == n - 1:
-                    failed[s:e, j] = True
-                    break
-                miss = 0 if traj is None else max(0.0, traj.duration - T)
-                m = max(int(m * REPAIR_GROWTH) + 1, m + int(math.ceil(0.5 * miss / dt)))
-            else:
-                failed[s:e, j] = True
-    return out_p, out_v, out_a, replaced, failed
-
-
-# --- the causal chaser (fallback) ------------------------------------------------------------------
-
-
-def chase(limits: Limits, th, thd, thdd, ok, start, dt):
-    """Run the per-joint ruckig tracking filter over windows where `ok` (n,) is False.
-
-    th/thd/thdd (n, 3) reference at spacing dt; `start` the state at sample 0 when sample 0 is
-    not ok. Each cycle plans a jerk-limited motion from the current state to the reference
-    state HORIZON samples ahead with that horizon as the minimum duration, so a feasible
-    reference is met on time and an infeasible one is chased as fast as the limits allow.
-    Returns output (theta, theta_dot, theta_ddot) (n, 3) and the exact mask (n,)."""
-    n = th.shape[0]
-    out_p, out_v, out_a = th.copy(), thd.copy(), thdd.copy()
-    exact = ok.copy()
-    if ok.all():
-        return out_p, out_v, out_a, exact
-    plan_limits = planning_limits(limits)
-    # One single-DoF generator per joint: each joint meets its own reference on time (with
-    # several DoFs, ruckig either synchronises them all to the slowest or ignores the minimum
-    # duration).
-    gens = [ruckig.Ruckig(1, dt) for _ in range(3)]
-    vmax, amax, jmax = plan_limits.velocity, plan_limits.acceleration, plan_limits.jerk
-    H = max(1, int(round(HORIZON_S / dt)))
-    i = int(np.flatnonzero(~ok)[0])
-    while i < n:
-        if ok[i]:
-            nxt = np.flatnonzero(~ok[i:])
-            if nxt.size == 0:
-                break
-            i += int(nxt[0])
-        if i == 0:
-            p, v, a = start
-            out_p[0], out_v[0], out_a[0] = p, v, a
-            exact[0] = False
-            i = 1
+    vmax, amax, jmax = float(pl.velocity[j]), float(pl.acceleration[j]), float(pl.jerk[j])
+    lo, hi = float(limits.low[j]), float(limits.high[j])
+    p_ref, guide = np.array(p_ref, dtype=float), np.array(guide, dtype=float)
+    out_p, out_v, out_a = p_ref.copy(), np.array(v_ref, dtype=float), np.array(a_ref, dtype=float)
+    replaced = np.zeros(K, dtype=bool)
+    result = ChainResult(out_p, out_v, out_a, replaced)
+    W = windows.windows
+    if not W:
+        return result
+    gd_v = np.gradient(guide, dt) if K > 1 else np.zeros(K)
+    gd_a = np.gradient(gd_v, dt) if K > 1 else np.zeros(K)
+    jump_after = dict(windows.jumps)
+    planner = _Planner1(vmax, amax, jmax)
+    wi = 0
+    while wi < len(W):
+        a, end = W[wi]
+        first_end = end
+        if a == 0 and start is not None:
+            p, v, acc = (float(x) for x in start)
         else:
-            p, v, a = out_p[i - 1], out_v[i - 1], out_a[i - 1]
-        inps, ress = [], []
-        for d in range(3):
-            inp = ruckig.InputParameter(1)
-            inp.current_position = [float(p[d])]
-            inp.current_velocity = [float(np.clip(v[d], -vmax[d], vmax[d]))]
-            inp.current_acceleration = [float(np.clip(a[d], -amax[d], amax[d]))]
-            inp.max_velocity = [float(vmax[d])]
-            inp.max_acceleration = [float(amax[d])]
-            inp.max_jerk = [float(jmax[d])]
-            inps.append(inp)
-            ress.append(ruckig.OutputParameter(1))
-        k = i
-        while k < n:
-            j = min(n - 1, k - 1 + H)
-            horizon = float(max(j - (k - 1), 1) * dt)
-            target = np.clip(th[j], limits.low, limits.high)
-            tv, ta = target_rates(plan_limits, thd[j], thdd[j] * TARGET_ACC_GAIN)
-            for d in range(3):
-                inp, res = inps[d], ress[d]
-                inp.minimum_duration = horizon
-                inp.target_position = [float(target[d])]
-                inp.target_velocity = [float(tv[d])]
-                inp.target_acceleration = [float(ta[d])]
-                try:
-                    r = gens[d].update(inp, res)
-                except ruckig.RuckigError:
-                    inp.target_acceleration = [0.0]
-                    r = gens[d].update(inp, res)
-                if r not in (ruckig.Result.Working, ruckig.Result.Finished):
-                    raise ValueError(f"follow: the tracking filter failed ({r}) for joint {d + 1} at output sample {k}")
-                out_p[k, d] = res.new_position[0]
-                out_v[k, d] = res.new_velocity[0]
-                out_a[k, d] = res.new_acceleration[0]
-                res.pass_to_input(inp)
-            exact[k] = False
-            k += 1
-            if k < n and ok[k] and (np.all(np.abs(out_p[k - 1] - th[k - 1]) < CATCH_POS)
-                                    and np.all(np.abs(out_v[k - 1] - thd[k - 1]) < CATCH_VEL)
-                                    and np.all(np.abs(out_a[k - 1] - thdd[k - 1]) < CATCH_ACC)):
-                break  # rejoined the reference exactly
-        i = k
-    return out_p, out_v, out_a, exact
+            p, v, acc = float(out_p[a]), float(out_v[a]), float(out_a[a])
+        v = min(max(v, -vmax), vmax)
+        acc = min(max(acc, -amax), amax)
+        w = a
+        segs = []
+        caught = False
+        while w < K - 1:
+            while w >= end and wi + 1 < len(W) and W[wi + 1][0] <= w:
+                wi += 1  # the chain runs into the next window: one window
+                end = max(end, W[wi][1])
+            plan = None
+            stop = end if w < end else (W[wi + 1][0] if wi + 1 < len(W) else K - 1)
+            for h in HORIZONS:  # the nearest waypoint it can reach exactly, else the farthest tried
+                nxt = _waypoint(w, h, stop, jump_after, windows.jumps)
+                on_ref = nxt >= end
+                src_p, src_v, src_a = (p_ref, v_ref, a_ref) if on_ref else (guide, gd_v, gd_a)
+                tv, ta = target_rates(pl, np.array([src_v[nxt]]), np.array([src_a[nxt]]))
+                tp, tv, ta = min(max(float(src_p[nxt]), lo), hi), float(tv[0]), float(ta[0])
+                T = (nxt - w) * dt
+                traj = planner.plan(p, v, acc, tp, tv, ta, T)
+                reached = traj.duration <= T + 1e-9
+                plan = (nxt, on_ref, tp, tv, ta, traj, reached)
+                if reached or nxt >= stop:
+                    break
+            nxt, on_ref, tp, tv, ta, traj, reached = plan
+            if reached:
+                p, v, acc = tp, tv, ta
+            else:  # behind: head for the next waypoint's target as fast as the limits allow, re-plan there
+                nxt = _waypoint(w, 1, stop, jump_after, windows.jumps)
+                on_ref = nxt >= end
+                src_p, src_v, src_a = (p_ref, v_ref, a_ref) if on_ref else (guide, gd_v, gd_a)
+                tv, ta = target_rates(pl, np.array([src_v[nxt]]), np.array([src_a[nxt]]))
+                tp, tv, ta = min(max(float(src_p[nxt]), lo), hi), float(tv[0]), float(ta[0])
+                traj = planner.plan(p, v, acc, tp, tv, ta, 0.0)
+                reached = False  # (should it arrive early, it goes on with the target's motion)
+                pp, vv, aa = traj.at_time((nxt - w) * dt)
+                p, v, acc = pp[0], vv[0], aa[0]
+            segs.append((w, nxt - w, traj))
+            w = nxt
+            exact = on_ref and bool(anchorable[w]) and tv == v_ref[w] and ta == a_ref[w] and tp == p_ref[w]
+            if reached and exact:
+                caught = True
+                break
+            if multi_turn and w >= end and not reached and abs(p - p_ref[w]) > math.pi:
+                k = round((p - p_ref[w]) / TWO_PI)
+                shifted = p_ref[w:] + TWO_PI * k
+                if shifted.min() >= lo and shifted.max() <= hi:
+                    p_ref[w:] = shifted
+                    guide[w:] += TWO_PI * k
+                    out_p[w:] += TWO_PI * k
+                    result.slips.append((w, int(k)))
+        idx, sp, sv, sa = evaluate_segments(segs, dt)
+        if idx.size:
+            out_p[idx], out_v[idx], out_a[idx] = sp, sv, sa
+        out_p[w], out_v[w], out_a[w] = p, v, acc
+        if caught:
+            out_p[w], out_v[w], out_a[w] = p_ref[w], v_ref[w], a_ref[w]
+        replaced[a + 1:w + (0 if caught else 1)] = True
+        if a == 0 and start is not None:
+            replaced[0] = True
+            out_p[0], out_v[0], out_a[0] = start
+        if w > end or not caught:
+            result.late.append((a, first_end, w if caught else -1))
+        wi += 1
+        while wi < len(W) and W[wi][0] < w:
+            wi += 1  # overrun by the chain
+    return result
+
+
+# --- every joint: windows, guides, chains --------------------------------------------------------
+
+
+def runs(mask):
+    """[(start, stop)) of the True runs of a (n,) bool array."""
+    edges = np.flatnonzero(np.diff(np.concatenate(([0], mask.astype(np.int8), [0]))))
+    return list(zip(edges[::2].tolist(), edges[1::2].tolist()))
+
+
+@dataclass
+class Repaired:
+    """The output of repair_reference: p, v, a (K, 3); replaced (K, 3) bool (not the reference);
+    slips [(sample, joint, turns)]; late [(window start, window end, caught sample or -1, joint)]."""
+
+    p: np.ndarray
+    v: np.ndarray
+    a: np.ndarray
+    replaced: np.ndarray
+    slips: list
+    late: list
+
+
+def _direct(limits, th, thd, thdd, s, e, cols, lo, hi, holdable, dt, reach=None):
+    """The window (a, b) around the jump at samples s..e-1 of the joints `cols`: the smallest one,
+    grown symmetrically from the jump between anchorable samples inside lo..hi, that a single ruckig
+    transition per joint from the reference state at a to the one at b fits in its time (inside the
+    position limits), between states the limits can hold (`holdable` (K, 3)), at most `reach` samples
+    beyond the jump each side (None: the piece). Returns (a, b, the transitions per joint of `cols`, or
+    None with the widest tried when none fits)."""
+    pl = planning_limits(limits)
+    m = 2
+    a, b = s, e - 1
+    if reach is not None:
+        lo, hi = max(lo, s - reach), min(hi, e - 1 + reach)
+    for _ in range(60):
+        a, b = max(lo, s - m), min(hi, e - 1 + m)
+        while a > lo and not holdable[a, cols].all():
+            a -= 1
+        while b < hi and not holdable[b, cols].all():
+            b += 1
+        T = (b - a) * dt
+        miss = 0.0
+        trajs = []
+        for j in cols:
+            traj = _Planner1(pl.velocity[j], pl.acceleration[j], pl.jerk[j]).plan(
+                float(th[a, j]), float(np.clip(thd[a, j], -pl.velocity[j], pl.velocity[j])),
+                float(np.clip(thdd[a, j], -pl.acceleration[j], pl.acceleration[j])),
+                float(th[b, j]), float(thd[b, j]), float(thdd[b, j]), T) if T > 0 else None
+            if traj is None:
+                miss = max(miss, dt)
+                continue
+            ext = traj.position_extrema[0]
+            if ext.min < limits.low[j] or ext.max > limits.high[j]:
+                miss = max(miss, dt)
+            miss = max(miss, traj.duration - T)
+            trajs.append(traj)
+        if miss <= 1e-9:
+            return a, b, trajs
+        if a == lo and b == hi:
+            break
+        m = max(int(m * 1.3) + 1, m + int(math.ceil(0.5 * miss / dt)))
+    return a, b, None
+
+
+def _windows(limits, piece, gap_spans, th, thd, thdd, bad, jump, holdable, anchorable, lock, dt, score=None):
+    """Per joint: (JointWindows, guide (K,)) for the infeasible samples `bad` (K, 3), the jumps
+    `jump` (K, 3) among them and the gaps; near the lock (`lock` (K,) != 0) the outer and inner
+    joints share their stretches and kernels. `score(theta (m, 3), slice)`: the attitude error of
+    joints theta over that slice of the grid (a sum of squares), to choose between repairs."""
+    K = th.shape[0]
+    vmax = limits.velocity
+    amax = limits.acceleration * ACC_PLANNING_FRACTION
+    jmax = limits.jerk * JERK_PLANNING_FRACTION
+    idx = np.flatnonzero(piece >= 0)
+    bounds = {}
+    for p in np.unique(piece[idx]):
+        sel = idx[piece[idx] == p]
+        bounds[int(p)] = (int(sel[0]), int(sel[-1]))
+    guided = [[], [], []]  # per joint: (a, b, radius)
+    direct = [[], [], []]  # per joint: (a, b)
+    coupled = (bad[:, 0] | bad[:, 2]) & (lock != 0)
+    none = np.zeros(K, dtype=bool)
+    units = [([0, 2], coupled)] + [([j], bad[:, j] & ~(coupled if j != 1 else none)) for j in range(3)]
+    for cols, mask in units:
+        for s, e in runs(mask & (piece >= 0)):
+            lo, hi = bounds[int(piece[s])]
+            e = min(e, hi + 1)
+            # Either one transition per joint across the stretch, as short as fits, or a chain along
+            # a guide: whichever costs less attitude error (score), a discontinuity always the former.
+            is_jump = bool(jump[s:e][:, cols].any())
+            a, b, trajs = _direct(limits, th, thd, thdd, s, e, cols, lo, hi, holdable, dt,
+                                  JUMP_REACH if is_jump else DIRECT_REACH)
+            if is_jump:
+                for j in cols:
+                    direct[j].append((a, b))
+                continue
+            ga, gb, radius = choose_guide(th[:, cols], s, e - 1, lo, hi, dt, vmax[cols], amax[cols], jmax[cols])
+            while ga > lo and not anchorable[ga, cols].all():
+                ga -= 1
+            while gb < hi and not anchorable[gb, cols].all():
+                gb += 1
+            if trajs is not None and score is not None:
+                u0, u1 = min(a, ga), max(b, gb)
+                cand = th[u0:u1 + 1].copy()
+                for j, traj in zip(cols, trajs):
+                    idx_, sp_, _, _ = evaluate_segments([(a, b - a - 1, traj)], dt) if b - a > 1 else ((), (), 0, 0)
+                    cand[np.asarray(idx_, dtype=np.int64) - u0, j] = sp_
+                with_guide = th[u0:u1 + 1].copy()
+                with_guide[ga - u0:gb - u0 + 1][:, cols] = smooth_run(th[:, cols], ga, gb, radius, lo, hi)
+                use_direct = score(cand, slice(u0, u1 + 1)) <= score(with_guide, slice(u0, u1 + 1))
+            else:
+                use_direct = trajs is not None and b - a <= DIRECT_MAX_WINDOW
+            for j in cols:
+                if use_direct:
+                    direct[j].append((a, b))
+                else:
+                    guided[j].append((ga, gb, radius))
+    out = []
+    for j in range(3):
+        guide = th[:, j].copy()
+        # each stretch blends its own kernel in over what is there (narrow kernels first), so
+        # overlapping stretches keep their own smoothing and the guide stays smooth
+        for a, b, radius in sorted(guided[j], key=lambda x: x[2]):
+            lo, hi = bounds[int(piece[a])]
+            beta = blend_weights(b - a + 1, radius)
+            guide[a:b + 1] += beta * (smoothed(th[:, j], a, b, radius, lo, hi) - guide[a:b + 1])
+        merged = [(a, b, 0) for a, b, _ in guided[j]]
+        # overlapping transitions are not one long transition: where they overlap (or cross a gap)
+        # the chain follows the reference through them instead
+        spans = sorted([(a, b, False) for a, b in direct[j]] + [(a, b, True) for a, b in gap_spans])
+        jumps = []
+        for k, (a, b, is_gap) in enumerate(spans):
+            clash = [x for x in spans[:k] + spans[k + 1:] if x[0] <= b and a <= x[1]]
+            if is_gap or not clash:
+                jumps.append((a, b))
+        windows = []
+        for a, b in sorted([(a, b) for a, b, _ in merged] + [(a, b) for a, b, _ in spans]):
+            if windows and a <= windows[-1][1]:
+                windows[-1] = (windows[-1][0], max(windows[-1][1], b))
+            else:
+                windows.append((a, b))
+        out.append((JointWindows(windows, jumps), guide))
+    return out
+
+
+def repair_reference(limits: Limits, piece, gap_spans, th, thd, thdd, bad, jump, holdable, anchorable, lock, dt,
+                     multi_turn, start_state=None, score=None) -> Repaired:
+    """The feasible output for the joint reference th, thd, thdd (K, 3) on the grid (spacing dt s):
+    the reference where it is feasible, and, per joint, the chain through each window of `bad`
+    (K, 3) samples (`jump` (K, 3): those where the reference jumps, crossed by one transition
+    each) and each gap (`gap_spans` [(before, after)] samples; `piece` (K,) the gap-free
+    piece of each sample, -1 in gaps). `holdable` (K, 3): reference states inside the rate limits;
+    `anchorable` (K, 3): feasible ones, where a chain may end; `lock`
+    (K,) as smoothing.lock_side; `multi_turn` (3,) bool: joints that may slip whole turns;
+    `start_state` (p, v, a) (3,) each: the state at sample 0 where sample 0 is bad; `score` as in
+    _windows."""
+    out_p, out_v, out_a = th.copy(), thd.copy(), thdd.copy()
+    K = th.shape[0]
+    replaced = np.zeros((K, 3), dtype=bool)
+    slips, late = [], []
+    for j, (windows, guide) in enumerate(_windows(limits, piece, gap_spans, th, thd, thdd, bad, jump, holdable, anchorable, lock, dt, score)):
+        st = None if start_state is None or not bad[0, j] else tuple(float(x[j]) for x in start_state)
+        res = chain_joint(limits, j, th[:, j], thd[:, j], thdd[:, j], guide, anchorable[:, j], windows, dt,
+                          bool(multi_turn[j]), st)
+        out_p[:, j], out_v[:, j], out_a[:, j], replaced[:, j] = res.p, res.v, res.a, res.replaced
+        slips += [(k, j, n) for k, n in res.slips]
+        late += [(a, b, c, j) for a, b, c in res.late]
+    return Repaired(out_p, out_v, out_a, replaced, slips, late)
+
+
+def make_feasible(limits: Limits, piece, gap_spans, th, thd, thdd, code, lock, dt, multi_turn, score=None) -> Repaired:
+    """The whole step: the reference th, thd, thdd (K, 3) with its feasibility `code` (K, 3) under
+    `limits`, smoothed where a rate limit breaks (zero_phase.smooth_reference; near the lock,
+    `lock` (K,) != 0, the outer and inner joints alike), repaired as a pair where a pass near the
+    lock is still infeasible (lock_pass), then chained through what is left, each jump and each gap
+    (repair_reference; `score` as there). `replaced` counts smoothed and pair-repaired samples too."""
+    valid = (piece >= 0)[:, None]
+    sp, sv, sa, smoothed = smooth_reference(limits, piece, th, thd, thdd, code, lock != 0, dt)
+    if smoothed.any():
+        code = piece_codes(limits, piece, sp, sv, sa, dt)
+    tv, ta = target_rates(planning_limits(limits), sv, sa)
+    holdable = (tv == sv) & (ta == sa)
+    anchorable = (code == OK) & holdable & valid
+    bad = (code != OK) & valid
+    start_state = None
+    if not holdable[0].all():  # the first sample moves faster than the limits hold: start clipped
+        bad[0] |= ~holdable[0]
+        anchorable[0] = False
+        start_state = (sp[0].copy(), tv[0].copy(), ta[0].copy())
+    fixed = np.zeros(th.shape, dtype=bool)
+    if (bad[:, [0, 2]].any(axis=1) & (lock != 0)).any():
+        sp, sv, sa, pair = repair_lock_passes(limits, sp, sv, sa, bad, anchorable, lock, dt)
+        if pair.any():
+            fixed[pair, 0] = fixed[pair, 2] = True
+            code = piece_codes(limits, piece, sp, sv, sa, dt)
+            tv, ta = target_rates(planning_limits(limits), sv, sa)
+            holdable = (tv == sv) & (ta == sa)
+            anchorable = (code == OK) & holdable & valid
+            bad = (code != OK) & valid
+            if start_state is not None:
+                bad[0] |= ~holdable[0]
+                anchorable[0] = False
+    # a step the velocities do not explain, away from the lock, is a discontinuity of the reference
+    # (an unwind, a branch switch): crossed by one transition; near the lock it is a fast flip of t1, t3
+    jump = bad & position_jumps(sp, sv, dt) & valid & (lock == 0)[:, None]
+    rep = repair_reference(limits, piece, gap_spans, sp, sv, sa, bad, jump, holdable, anchorable, lock, dt, multi_turn,
+                           start_state, score)
+    rep.replaced |= smoothed | fixed
+    return rep

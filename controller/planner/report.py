@@ -46,6 +46,9 @@ class PlanReport:
     notes: list = field(default_factory=list)
     exact: np.ndarray | None = None  # (N,) bool: sample followed exactly
     departures: list = field(default_factory=list)  # planner.departures.Departure, announced in advance
+    # follow(): the largest playback speed (<= 1, relative to the times given) at which the whole log
+    # is followed within 0.05 deg, gaps aside (controller.planner.exact_speed); None for other plans
+    max_exact_speed: float | None = None
 
     def _stat(self, arr, kind):
         if arr is None or arr.size == 0:

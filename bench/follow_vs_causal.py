@@ -1,0 +1,83 @@
+"""Benchmark: the planned replay (Planner.follow) against the causal baseline (bench/causal_follower.py).
+
+For every log in ../shared/data/logs (each format, read by controller.logs.read_attitude_log, yaw
+origin "first" as `gimbal replay` plays it) and the generated hard logs of sim.sensor_logs, on both
+rigs: RMS, p99 and max orientation error against the log's own clock on the control grid (capture
+gaps left out), of the plan and of the baseline, and the ratios plan / baseline.
+Goal (issue 12): RMS and p99 ratios at most 0.7 on every log, never above 1.0.
+
+Run: .venv/bin/python bench/follow_vs_causal.py [--no-shared] [--no-generated] [--duration S]
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "bench"))
+
+from causal_follower import causal_follow, clock_error  # noqa: E402
+
+from controller.config import load_rig  # noqa: E402
+from controller.logs import read_attitude_log  # noqa: E402
+from controller.planner import Planner  # noqa: E402
+from sim.sensor_logs import KINDS, sensor_log  # noqa: E402
+
+SHARED = ROOT.parent / "shared" / "data" / "logs"
+RIGS = ("attitude_rig", "camera_gimbal")
+
+
+def stats(err):
+    return float(np.sqrt(np.mean(err ** 2))), float(np.percentile(err, 99)), float(err.max())
+
+
+def compare(rig, name, times, quats):
+    """One line of the table for the log (times, quats) on `rig`; returns (rms ratio, p99 ratio)."""
+    planner = Planner.from_config(rig)
+    traj, _ = planner.follow(times, quats)
+    t, base = causal_follow(rig.gimbal, rig.limits, rig.rate_hz, times, quats, rig.gap_threshold_s)
+    plan_theta = traj.sample(t)[0]
+    e_plan, gap = clock_error(rig.gimbal, t, plan_theta, times, quats, rig.gap_threshold_s)
+    e_base, _ = clock_error(rig.gimbal, t, base, times, quats, rig.gap_threshold_s)
+    p, b = stats(e_plan[~gap]), stats(e_base[~gap])
+    ratio = [x / y if y > 1e-9 else (1.0 if x <= 1e-9 else float("inf")) for x, y in zip(p, b)]
+    late = traj.duration - t[-1]
+    print(f"{rig.name:14s} {name:34s} plan rms {p[0]:8.3f} p99 {p[1]:8.3f} max {p[2]:8.3f} | "
+          f"causal rms {b[0]:8.3f} p99 {b[1]:8.3f} max {b[2]:8.3f} | ratio rms {ratio[0]:5.2f} p99 {ratio[1]:5.2f} "
+          f"max {ratio[2]:5.2f} | end {late:+.2f} s", flush=True)
+    return ratio[0], ratio[1]
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--no-shared", action="store_true")
+    ap.add_argument("--no-generated", action="store_true")
+    ap.add_argument("--duration", type=float, default=60.0, help="length of each generated log [s]")
+    ap.add_argument("--seeds", type=int, default=1, help="generated logs per kind")
+    args = ap.parse_args()
+    print("degrees; errors against the log's own clock on the control grid, gaps left out; ratio = plan / causal")
+    worst = [0.0, 0.0]
+    for rig_name in RIGS:
+        rig = load_rig(ROOT / "config" / f"{rig_name}.toml")
+        cases = []
+        if not args.no_shared:
+            for path in sorted(p for p in SHARED.rglob("*") if p.is_file() and p.suffix.lower() != ".md"):
+                log = read_attitude_log(path).yaw_origin("first")
+                cases.append((path.name, log.t, log.q))
+        if not args.no_generated:
+            for kind in KINDS:
+                for seed in range(args.seeds):
+                    g = sensor_log(kind, seed, args.duration)
+                    cases.append((f"generated {g.name}", g.t, g.q))
+        for name, times, quats in cases:
+            r = compare(rig, name, times, quats)
+            worst = [max(worst[0], r[0]), max(worst[1], r[1])]
+    print(f"worst ratio: rms {worst[0]:.2f}, p99 {worst[1]:.2f} (goal <= 0.7, never above 1.0)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,192 @@
+"""How fast a log can be played exactly (a step of follow()): the largest playback speed s (at most a
+cap, 1 = the log's own pace) at which the plan follows every sample within EXACT_TOLERANCE_DEG,
+gaps aside.
+
+Playing a fixed path at speed s multiplies its joint velocities by s, accelerations by s^2 and jerks
+by s^3; the attitudes, the stops and the lock do not change. So playing at speed s under the limits
+(V, A, J) is the same problem as playing at the log's pace under (V / s, A / s^2, J / s^3), on the
+same reference: each sample has a speed at which it stops being feasible (its velocity, acceleration
+and interpolated jerk against the limits), and above it the plan departs from the log by whatever
+the repair of that stretch costs. The search takes the most binding stretch first, finds by
+bisection the speed at which repairing it (repair.repair_reference on that stretch alone, under the
+scaled limits) first costs more than the tolerance, and goes on with the next stretch that binds
+below the best speed found, until none does. Unreachable attitudes, unwinds and the lock do not
+scale: where they cost more than the tolerance no speed is exact (0).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from controller.planner.feasibility import BIG_JUMP_RAD, JUMP, JUMP_TOLERANCE_RAD, OK, POSITION, VELOCITY
+from controller.planner.joint_trajectory import peak_interval_jerk
+from controller.planner.limits import Limits
+from controller.planner.repair import make_feasible, runs
+from controller.planner.smoothing import RADII
+from controller.planner.transitions import RATE_MARGIN
+from controller.rotation import angle_between
+
+__all__ = ["max_exact_speed", "ExactSpeed", "binding_speeds", "EXACT_TOLERANCE_DEG", "MIN_SPEED"]
+
+EXACT_TOLERANCE_DEG = 0.05  # [deg] "followed exactly": every sample within this of the log
+SEARCH_FRACTION = 0.8  # the search counts a stretch as within tolerance at this fraction of it
+MIN_SPEED = 0.01  # slower than this counts as no speed at all
+BISECTION_STEPS = 9  # geometric bisection steps per stretch
+PAD = 2 * RADII[-1] + 8  # [samples] of reference each side of a stretch its repair may use
+
+
+@dataclass
+class ExactSpeed:
+    """The largest exact playback speed and what bounds it (a phrase for people)."""
+
+    speed: float
+    reason: str
+
+
+def binding_speeds(limits, th, thd, thdd, code, piece, dt) -> np.ndarray:
+    """(K, 3): per sample and joint, the playback speed above which the reference (th, thd, thdd
+    (K, 3) on the grid of spacing dt) breaks a rate limit there (inf: never); 0 where no speed
+    helps (a jump, a non-finite rate or a stop: `code` JUMP or POSITION). Per gap-free piece
+    (`piece` (K,), -1 in gaps, where the speed is inf)."""
+    K = th.shape[0]
+    fin_v = np.where(np.isfinite(thd), np.abs(thd), 0.0)
+    fin_a = np.where(np.isfinite(thdd), np.abs(thdd), 0.0)
+    with np.errstate(divide="ignore"):
+        s = np.minimum(RATE_MARGIN * limits.velocity / fin_v, np.sqrt(RATE_MARGIN * limits.acceleration / fin_a))
+    jerk = np.zeros((K, 3))
+    for s0, e0 in runs(piece >= 0):
+        for p in np.unique(piece[s0:e0]):
+            sel = np.flatnonzero(piece[s0:e0] == p) + s0
+            a, b = sel[0], sel[-1] + 1
+            if b - a > 1:
+                jk = peak_interval_jerk(th[a:b], np.where(np.isfinite(thd[a:b]), thd[a:b], 0.0),
+                                        np.where(np.isfinite(thdd[a:b]), thdd[a:b], 0.0), dt)
+                jerk[a:b - 1] = np.maximum(jerk[a:b - 1], jk)
+                jerk[a + 1:b] = np.maximum(jerk[a + 1:b], jk)
+    with np.errstate(divide="ignore"):
+        s = np.minimum(s, np.cbrt(RATE_MARGIN * limits.jerk / jerk))
+    # a small unexplained step is the grid's own trapezoid error on fast motion (it falls as speed^3);
+    # a big one (a whole turn, a branch switch), a non-finite rate or a stop does not scale
+    v = np.where(np.isfinite(thd), thd, 0.0)
+    step = np.zeros((K, 3))
+    step[1:] = np.abs(np.diff(th, axis=0) - 0.5 * dt * (v[1:] + v[:-1]))
+    small = (code == JUMP) & (step < BIG_JUMP_RAD) & np.isfinite(thd) & np.isfinite(thdd)
+    with np.errstate(divide="ignore"):
+        s = np.where(small, np.minimum(s, np.cbrt(JUMP_TOLERANCE_RAD / np.maximum(step, 1e-300))), s)
+    s[((code == JUMP) & ~small) | (code == POSITION)] = 0.0
+    s[piece < 0] = np.inf
+    return s
+
+
+def _scaled(limits: Limits, speed: float) -> Limits:
+    return Limits(limits.position, limits.velocity / speed, limits.acceleration / speed ** 2, limits.jerk / speed ** 3)
+
+
+class _Stretch:
+    """The plan's error over a slice of the log at a playback speed (the repair of that slice under
+    the scaled limits)."""
+
+    def __init__(self, planner, ref, th, thd, thdd, sk, code, lock, multi_turn):
+        self.planner, self.ref, self.th, self.thd, self.thdd, self.sk = planner, ref, th, thd, thdd, sk
+        self.code, self.lock = code, lock
+        gimbal, q_ref = planner.gimbal, ref.q
+
+        def score(theta, part):  # the slice's own attitude error (a sum of squares), to choose repairs
+            return float(np.sum(angle_between(gimbal.forward(theta), q_ref[self.offset + part.start:self.offset + part.stop]) ** 2))
+        self.score = score
+        self.offset = 0
+        self.multi_turn = multi_turn
+        self.gaps = [(g.before, g.after) for g in ref.gaps]
+        self.dt = 1.0 / planner.rate_hz
+
+    def region(self, k: int, speed: float):
+        """[a, b) slice around sample k: the run of samples binding below `speed`, padded."""
+        K = self.th.shape[0]
+        mask = (self.sk < speed).any(axis=1)
+        for s, e in runs(mask):
+            if s <= k < e:
+                return max(0, s - PAD), min(K, e + PAD)
+        return max(0, k - PAD), min(K, k + PAD + 1)
+
+    def error(self, k: int, speed: float) -> float:
+        """Max attitude error [deg] outside gaps of the plan over the region of k at `speed`."""
+        a, b = self.region(k, speed)
+        lim = _scaled(self.planner.limits, speed)
+        sl = slice(a, b)
+        piece = self.ref.piece[sl]
+        code = np.where(self.sk[sl] < speed, self.code[sl], OK).astype(np.int8)
+        code[(self.sk[sl] < speed) & (code == OK)] = VELOCITY  # a rate limit of the scaled limits
+        gaps = [(s - a, e - a) for s, e in self.gaps if s >= a and e < b]  # a gap cut by the slice stays as it is
+        self.offset = a
+        try:
+            out = make_feasible(lim, piece, gaps, self.th[sl], self.thd[sl], self.thdd[sl], code, self.lock[sl],
+                                self.dt, self.multi_turn, self.score)
+        except ValueError:  # limits so wide (a very slow speed) that ruckig cannot plan with them
+            return float("inf")
+        q = self.planner.gimbal.forward(out.p)
+        err = np.degrees(angle_between(q, self.ref.q[sl]))
+        err[piece < 0] = 0.0
+        return float(err.max()) if err.size else 0.0
+
+
+def max_exact_speed(planner, ref, th, thd, thdd, code, lock, projected, multi_turn, cap: float = 1.0,
+                    plan_error_deg: float | None = None) -> ExactSpeed:
+    """The largest playback speed in [0, cap] (relative to the log's times) at which the plan of the
+    reference (GridReference `ref`; th, thd, thdd (K, 3); its feasibility `code`; `projected` (K,)
+    samples moved to the nearest reachable attitude) follows the log within EXACT_TOLERANCE_DEG, gaps
+    aside (see the module docstring). `plan_error_deg`: the plan's own max error at the log's pace
+    (speed 1), when known. `lock` (K,) and `multi_turn` (3,) bool as in repair.make_feasible."""
+    tol = SEARCH_FRACTION * EXACT_TOLERANCE_DEG
+    names = planner.gimbal.names
+    if projected.any():
+        miss = np.degrees(angle_between(planner.gimbal.forward(th[projected]), ref.q[projected]))
+        if miss.max() > tol:
+            k = int(np.flatnonzero(projected)[int(np.argmax(miss))])
+            return ExactSpeed(0.0, f"attitudes outside the rig's reach, up to {miss.max():.2f}° at log time {ref.t[k]:.3f} s")
+    dt = 1.0 / planner.rate_hz
+    sk = binding_speeds(planner.limits, th, thd, thdd, code, ref.piece, dt)
+    stretch = _Stretch(planner, ref, th, thd, thdd, sk, code, lock, multi_turn)
+    gap_speed = []
+    for g in ref.gaps:  # a gap's bridge binds where it no longer fits the gap's time
+        k = g.before
+        lo_s, hi_s = MIN_SPEED, cap
+        if stretch.error(k, hi_s) <= tol:
+            continue
+        if stretch.error(k, lo_s) > tol:
+            return ExactSpeed(0.0, f"the gap at log time {g.t_start:.3f} s cannot be bridged within the tolerance")
+        for _ in range(BISECTION_STEPS):
+            mid = np.sqrt(lo_s * hi_s)
+            lo_s, hi_s = (mid, hi_s) if stretch.error(k, mid) <= tol else (lo_s, mid)
+        gap_speed.append((lo_s, k, f"the bridge over the gap at log time {g.t_start:.3f} s"))
+    best, reason = cap, "nothing binds up to the cap"
+    if cap <= 1.0 and plan_error_deg is not None and plan_error_deg <= tol and not gap_speed:
+        return ExactSpeed(cap, "the plan follows the whole log within the tolerance")
+    for s_gap, _, why in gap_speed:
+        if s_gap < best:
+            best, reason = s_gap, why
+    flat = sk.min(axis=1)
+    done = np.zeros(flat.shape[0], dtype=bool)
+    while True:
+        cand = np.where(done, np.inf, flat)
+        k = int(np.argmin(cand))
+        if not cand[k] < best:
+            break
+        lo_s = max(float(cand[k]), MIN_SPEED)
+        a, b = stretch.region(k, best)
+        if stretch.error(k, best) > tol:
+            if stretch.error(k, lo_s) > tol:
+                j = int(np.argmin(sk[k]))
+                kind = "a jump it cannot make (an unwind or the lock)" if sk[k, j] == 0 else "its rate limits"
+                return ExactSpeed(0.0, f"joint '{names[j]}' at log time {ref.t[k]:.3f} s: {kind}")
+            hi_s = best
+            for _ in range(BISECTION_STEPS):
+                mid = np.sqrt(lo_s * hi_s)
+                lo_s, hi_s = (mid, hi_s) if stretch.error(k, mid) <= tol else (lo_s, mid)
+            j = int(np.argmin(sk[k]))
+            best = lo_s
+            reason = f"joint '{names[j]}' near log time {ref.t[k]:.3f} s"
+            a, b = stretch.region(k, best)
+        done[a:b] = True
+        done[k] = True
+    return ExactSpeed(float(best) if best >= MIN_SPEED else 0.0, reason)
