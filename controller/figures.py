@@ -51,12 +51,13 @@ def _usage(trajs, limits) -> tuple[float, float]:
 
 
 def summary(cfg, res: StreamResult | None, phases, trajs, dropped: int, exit_reason: str, plan_report=None,
-            plan_offset_s: float = 0.0) -> dict:
+            plan_offset_s: float = 0.0, speed: float = 1.0) -> dict:
     """The figures of a run (`res`, a StreamResult, over the ticks whose phase is in `phases`) or,
     when res is None, of a plan (the last of `trajs`): errors measured against the target (target
     vs the attitude the servos report), limit use of the trajectories `trajs` at 1 kHz, tick timing,
     `dropped` log samples, `exit_reason`, and the plan's own figures from `plan_report`, whose
-    trajectory starts `plan_offset_s` into the run. Non-finite values are None (JSON null).
+    trajectory starts `plan_offset_s` into the run (a followed log planned at playback `speed`: its
+    max_exact_speed is given on the log's own clock). Non-finite values are None (JSON null).
 
     Two kinds of error are kept apart (controller.planner.departures): `departures`, the windows
     the plan announced where the payload cannot follow the target (each with start/end in run time,
@@ -117,6 +118,8 @@ def summary(cfg, res: StreamResult | None, phases, trajs, dropped: int, exit_rea
     if plan_report is not None:
         out["plan_rms_error_deg"] = float(plan_report.orientation_error_rms_deg)
         out["unwinds"] = len(plan_report.unwinds)  # turns a limited joint had to unwind (error while it does)
+        if getattr(plan_report, "max_exact_speed", None) is not None:  # a followed log: how fast it plays exactly
+            out["max_exact_speed"] = min(1.0, float(speed) * plan_report.max_exact_speed)
     return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in out.items()}
 
 

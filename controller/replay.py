@@ -18,7 +18,11 @@ from controller.planner import JointTrajectory, Planner, PlanReport
 from controller.session import Session, check_output_paths, play, read_start
 from controller.stream import ReplayTimeline, Segment, StreamResult
 
-__all__ = ["replay", "plan_log", "lead_in", "ReplayOutcome", "PlanError"]
+__all__ = ["replay", "plan_log", "lead_in", "auto_speed", "ReplayOutcome", "PlanError", "MIN_AUTO_SPEED",
+           "AUTO_SPEED_MARGIN"]
+
+MIN_AUTO_SPEED = 0.02  # `--speed auto` refuses a log that is exact only slower than this
+AUTO_SPEED_MARGIN = 0.95  # `--speed auto` plays this fraction of the max exact speed (1 stays 1)
 
 
 class PlanError(ValueError):
@@ -42,15 +46,39 @@ class ReplayOutcome:
 
 def plan_log(cfg, window, note=None) -> tuple[JointTrajectory, PlanReport]:
     """The joint trajectory of a LogWindow on the rig `cfg` (Planner.follow from its first
-    sample). `note(text)` is told what is being planned. PlanError naming the file otherwise."""
+    sample, on the window's clock; the report's max_exact_speed is relative to that clock, searched
+    up to the log's own pace). `note(text)` is told what is being planned. PlanError naming the
+    file otherwise."""
     if note is not None:
         note(f"planning {len(window.t)} samples ({window.t[-1]:.1f} s) ...")
     try:
-        return Planner.from_config(cfg).follow(window.t, window.q, start_theta=None)
+        return Planner.from_config(cfg).follow(window.t, window.q, start_theta=None,
+                                               max_speed=1.0 / getattr(window, "speed", 1.0))
     except UnreachableError as exc:
         raise PlanError(f"{window.log.path}: unreachable attitude on {cfg.name}: {exc}") from None
     except ValueError as exc:
         raise PlanError(f"{window.log.path}: cannot plan: {exc}") from None
+
+
+def auto_speed(cfg, window, note=None):
+    """`--speed auto`: the window at the speed it plays exactly (its max exact speed on the rig
+    `cfg`, AUTO_SPEED_MARGIN of it below 1), with that max exact speed [x real time] and the plan
+    at it. PlanError with a one-line reason when that would be below MIN_AUTO_SPEED.
+    Returns (window, max_exact_speed, (JointTrajectory, PlanReport))."""
+    own = window.at_speed(1.0)
+    traj, plan = plan_log(cfg, own, note)
+    best = float(plan.max_exact_speed)
+    if best < MIN_AUTO_SPEED:
+        note_ = next((n for n in plan.notes if n.startswith("max exact speed ")), "")
+        why = note_[note_.find("(") + 1:-1] if "(" in note_ else "see the plan's notes"
+        raise PlanError(f"{window.log.path}: --speed auto: no playback speed of at least {MIN_AUTO_SPEED:g} follows "
+                        f"this log within 0.05° on {cfg.name}: max exact speed {best:.3f}, {why}")
+    if best >= 1.0:
+        return own, best, (traj, plan)
+    chosen = own.at_speed(AUTO_SPEED_MARGIN * best)
+    if note is not None:
+        note(f"max exact speed {best:.3f}: playing at {chosen.speed:.3f} x real time")
+    return chosen, best, plan_log(cfg, chosen, note)
 
 
 def lead_in(cfg, start, traj: JointTrajectory) -> JointTrajectory | None:
@@ -66,10 +94,11 @@ def lead_in(cfg, start, traj: JointTrajectory) -> JointTrajectory | None:
 
 
 def replay(cfg, window, *, clock: str = "wall", dry_run: bool = False, record=None, report=None,
-           render=None, progress=None, note=None) -> ReplayOutcome:
+           render=None, progress=None, note=None, planned=None) -> ReplayOutcome:
     """Replay the LogWindow `window` on the rig of `cfg` (a RigConfig; port "sim" starts the
-    simulated rig on `clock` "virtual" or "wall"): plan it, move from where the joints are to its
-    first state, play it against the log's own attitude, and measure. `dry_run` plans and
+    simulated rig on `clock` "virtual" or "wall"): plan it (or take `planned`, its (trajectory,
+    report) from plan_log or auto_speed), move from where the joints are to its first state, play
+    it against the log's own attitude on the log's own clock, and measure. `dry_run` plans and
     reports only. Outputs: `record` (CSV of every tick), `report` (PNG), `render` (MP4/GIF, the
     simulated rig only). `progress(k, n)` and `note(text)` are told how far it got.
 
@@ -78,15 +107,17 @@ def replay(cfg, window, *, clock: str = "wall", dry_run: bool = False, record=No
     ServoMissing, BusError, RigError. A fault during the run ends it safely: see
     `ReplayOutcome.exit_reason` and `summary["fault"]`."""
     check_output_paths(cfg, record=record, report=report, render=None if dry_run else render)
-    traj, plan = plan_log(cfg, window, note)
+    traj, plan = plan_log(cfg, window, note) if planned is None else planned
+    speed = getattr(window, "speed", 1.0)
     if dry_run:
-        figures = run_summary(cfg, None, None, [traj], window.dropped, "dry-run", plan)
+        figures = run_summary(cfg, None, None, [traj], window.dropped, "dry-run", plan, speed=speed)
+        figures["speed"] = speed
         if report:
             from controller.plots import write_plan_report
             write_plan_report(report, cfg, traj, plan, title=f"replay plan: {window.log.path}")
             figures["report"] = str(report)
         return ReplayOutcome(figures, None, traj, plan, "dry-run")
-    timeline = ReplayTimeline(traj.duration, window.t, window.q, plan.gaps_bridged)
+    timeline = ReplayTimeline(traj.duration, window.t, window.q, plan.gaps_bridged, lead_s=plan.time_added_s)
     session = Session(cfg, clock)
     try:
         rig = session.open_rig()
@@ -99,7 +130,8 @@ def replay(cfg, window, *, clock: str = "wall", dry_run: bool = False, record=No
         videos = session.close()
     trajs = [traj] if lead is None else [lead, traj]
     figures = run_summary(cfg, res, ("replay",), trajs, window.dropped, res.exit_reason, plan,
-                          plan_offset_s=0.0 if lead is None else lead.duration)
+                          plan_offset_s=0.0 if lead is None else lead.duration, speed=speed)
+    figures["speed"] = speed
     if report:
         from controller.plots import write_report
         write_report(report, cfg, res, title=f"replay of {window.log.path}")

@@ -109,44 +109,33 @@ class LogTarget:
 class ReplayTimeline:
     """Where the log is in a trajectory from Planner.follow(times, quats, start_theta).
 
-    The trajectory is: a lead-in from start_theta, then the log at its own pace, each gap the
-    planner bridged taking ``bridge`` s instead of its ``t_end - t_start`` (PlanReport.gaps_bridged).
-    ``log_time(t)`` maps trajectory time [s] -> log time [s] (NaN in the lead-in); ``target(t)``
-    is the log's attitude there (the trajectory's own start attitude in the lead-in);
-    ``label(t)`` is "lead-in", "replay" or "gap" (a bridged gap).
+    The trajectory is a lead-in of ``lead_s`` s (from start_theta; 0 without one), then the log on
+    its own clock: trajectory time lead_s + t plays log time t (from the log's first sample), always,
+    gaps included (PlanReport.gaps_bridged: (t_start, t_end, catch_up_s) per gap, log time).
+    ``log_time(t)`` maps trajectory time [s] -> log time [s] (NaN in the lead-in); ``target(t)`` is
+    the log's attitude there (slerp between its samples, so across a gap too; the trajectory's own
+    start attitude in the lead-in); ``label(t)`` is "lead-in", "gap" (strictly inside a gap: the log
+    has no attitude there) or "replay".
     """
 
-    def __init__(self, traj_duration: float, log_t, log_q, gaps_bridged=(), start_q=None):
+    def __init__(self, traj_duration: float, log_t, log_q, gaps_bridged=(), start_q=None, lead_s: float | None = None):
         self.log = LogTarget(log_t, log_q)
         self.log_t0 = float(self.log.t[0])
-        self.gaps = [(float(a), float(b), float(d)) for a, b, d in gaps_bridged]
-        extra = sum(d - (b - a) for a, b, d in self.gaps)
-        self.lead_s = max(0.0, float(traj_duration) - (float(self.log.t[-1]) - self.log_t0) - extra)
+        self.gaps = [(float(a), float(b)) for a, b, *_ in gaps_bridged]
+        span = float(self.log.t[-1]) - self.log_t0
+        # the plan ends on the last control period inside the log: up to one period short of it
+        self.lead_s = max(0.0, float(traj_duration) - span) if lead_s is None else float(lead_s)
         self.start_q = self.log.q[0] if start_q is None else np.asarray(start_q, dtype=float)
 
     def log_time(self, t):
-        t = np.asarray(t, dtype=float)
-        local = t - self.lead_s                  # trajectory time since the first log sample
-        out = self.log_t0 + local
-        shift = 0.0
-        for a, b, d in self.gaps:
-            a_traj = a - self.log_t0 + shift      # bridge start in `local` time
-            inside = (local >= a_traj) & (local < a_traj + d)
-            out = np.where(inside, a + (local - a_traj) * (b - a) / d if d > 0 else a, out)
-            after = local >= a_traj + d
-            shift += d - (b - a)
-            out = np.where(after, out - (d - (b - a)), out)
-        return np.where(local < 0, np.nan, out)
+        local = np.asarray(t, dtype=float) - self.lead_s
+        return np.where(local < 0, np.nan, self.log_t0 + local)
 
     def label(self, t):
-        t = np.asarray(t, dtype=float)
-        local = t - self.lead_s
+        local = np.asarray(t, dtype=float) - self.lead_s
         lab = np.where(local < 0, "lead-in", "replay").astype(object)
-        shift = 0.0
-        for a, b, d in self.gaps:
-            a_traj = a - self.log_t0 + shift
-            lab = np.where((local > a_traj) & (local < a_traj + d), "gap", lab)
-            shift += d - (b - a)
+        for a, b in self.gaps:
+            lab = np.where((local > a - self.log_t0) & (local < b - self.log_t0), "gap", lab)
         return lab
 
     def target(self, t):

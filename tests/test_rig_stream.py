@@ -330,15 +330,20 @@ def test_recorder_flushes_rows_before_close(tmp_path):
         Recorder(tmp_path / "x.csv", ("a", "b", "c"), flush_interval_s=0)
 
 
-def test_replay_timeline_maps_lead_in_and_bridged_gaps():
+def test_replay_timeline_keeps_the_logs_clock_across_gaps():
     t = np.array([0.0, 1.0, 2.0, 5.0, 6.0])      # a 3 s gap from 2 to 5
     q = quat_from_euler(np.column_stack((t * 10, 0 * t, 0 * t)), "ZYX", degrees=True)
-    # lead-in 0.5 s, the gap bridged in 3.5 s: trajectory lasts 0.5 + 6 + 0.5
-    tl = ReplayTimeline(7.0, t, q, [(2.0, 5.0, 3.5)])
-    assert tl.lead_s == pytest.approx(0.5)
-    np.testing.assert_allclose(tl.log_time([0.5, 1.5, 2.5, 6.0, 7.0]), [0.0, 1.0, 2.0, 5.0, 6.0])
+    # a lead-in of 0.5 s, then the log at its own pace: the gap takes its own 3 s, nothing shifts
+    tl = ReplayTimeline(6.5, t, q, [(2.0, 5.0, 0.0)], lead_s=0.5)
+    np.testing.assert_allclose(tl.log_time([0.5, 1.5, 2.5, 5.5, 6.5]), [0.0, 1.0, 2.0, 5.0, 6.0])
     assert np.isnan(tl.log_time(0.2))
-    assert list(tl.label(np.array([0.1, 1.0, 4.0, 6.5]))) == ["lead-in", "replay", "gap", "replay"]
+    assert list(tl.label(np.array([0.1, 1.0, 4.0, 5.6, 6.4]))) == ["lead-in", "replay", "gap", "replay", "replay"]
+    # a bridge that could not fit (caught up 0.7 s late) does not shift the log either
+    late = ReplayTimeline(6.5, t, q, [(2.0, 5.0, 0.7)], lead_s=0.5)
+    np.testing.assert_allclose(late.log_time([5.5, 6.0]), [5.0, 5.5])
+    np.testing.assert_allclose(late.target(6.0), tl.target(6.0))
+    # without a lead-in the trajectory may end up to a control period before the log's last sample
+    assert ReplayTimeline(5.996, t, q).lead_s == 0.0
 
 
 def test_mujoco_tracking_of_a_move(camera):

@@ -96,18 +96,35 @@ def add_log_options(p) -> None:
     p.add_argument("--format", choices=("auto",) + FORMATS, default="auto", help="log format (default: detect)")
     p.add_argument("--topic", default=None, help="ROS bags: the sensor_msgs/Imu topic")
     p.add_argument("--columns", default=None, help="CSV: time and quaternion columns, as 't,qw,qx,qy,qz' header names")
-    p.add_argument("--speed", type=float, default=1.0, help="play at this multiple of real time (default 1)")
+    p.add_argument("--speed", type=_speed, default=1.0, metavar="X|auto",
+                   help="play at this multiple of real time (default 1); 'auto': as fast as the rig follows the "
+                        "whole log within 0.05 deg (its max exact speed, up to 1)")
     p.add_argument("--start", type=float, default=None, help="from this log time [s from its first sample]")
     p.add_argument("--end", type=float, default=None, help="to this log time [s from its first sample]")
     p.add_argument("--yaw-origin", choices=("first", "absolute"), default="first",
                    help="'first': the first sample is yaw 0 (default); 'absolute': the log's own heading")
 
 
+def _speed(text: str):
+    """--speed: a positive number or 'auto' (argparse type; its error names the option)."""
+    if text.strip().lower() == "auto":
+        return "auto"
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive number or 'auto', got {text!r}") from None
+    if not (value > 0 and np.isfinite(value)):
+        raise argparse.ArgumentTypeError(f"expected a positive number or 'auto', got {text!r}")
+    return value
+
+
 def log_window(args, path) -> LogWindow:
-    """The LogWindow that the log options of `args` ask for, of the log at `path`."""
+    """The LogWindow that the log options of `args` ask for, of the log at `path` (with `--speed
+    auto`, at the log's own pace: the command then asks controller.replay.auto_speed)."""
+    speed = 1.0 if args.speed == "auto" else args.speed
     try:
         return read_log_window(path, format=args.format, topic=args.topic, columns=args.columns,
-                               yaw_origin=args.yaw_origin, start=args.start, end=args.end, speed=args.speed)
+                               yaw_origin=args.yaw_origin, start=args.start, end=args.end, speed=speed)
     except LogError as exc:
         raise BadInput(str(exc).splitlines()[0] if str(exc) else f"{path}: cannot read") from None
 

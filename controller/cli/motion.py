@@ -11,7 +11,7 @@ from controller.cli.output import EXIT_OK, BadInput, Progress
 from controller.cli.runs import command_errors, finish_run, open_rig, play_segments, start_of
 from controller.figures import human_summary, summary
 from controller.kinematics import UnreachableError
-from controller.replay import plan_log
+from controller.replay import auto_speed, plan_log
 from controller.rotation import angle_between
 from controller.session import Session, check_output_paths
 from controller.stream import Segment
@@ -102,11 +102,15 @@ def cmd_plan(args, cfg, out) -> int:
     q = target_quat(args, cfg.gimbal)
     if (q is None) == (args.log is None):
         raise BadInput("plan: give a target (--quat, --euler, --hpr or --look-at) or --log LOG, not both")
+    speed = 1.0
     if args.log is not None:
         window = log_window(args, args.log)
         with command_errors(cfg.bus.port):
-            traj, report = plan_log(cfg, window, Progress(not args.json, "plan").note)
-        dropped = window.dropped
+            if args.speed == "auto":
+                window, best, (traj, report) = auto_speed(cfg, window, Progress(not args.json, "plan").note)
+            else:
+                traj, report = plan_log(cfg, window, Progress(not args.json, "plan").note)
+        dropped, speed = window.dropped, window.speed
     else:
         check_reachable(cfg, q)
         start = np.zeros(3) if args.start is None else np.array(args.start, dtype=float)
@@ -115,7 +119,11 @@ def cmd_plan(args, cfg, out) -> int:
             raise BadInput(f"--from {' '.join(f'{v:g}' for v in args.start)}: outside the joint limits of {cfg.name}")
         traj, report = _plan_move(cfg, start, q)
         dropped = 0
-    figures = summary(cfg, None, None, [traj], dropped, "planned", report)
+    figures = summary(cfg, None, None, [traj], dropped, "planned", report, speed=speed)
+    if args.log is not None:
+        figures["speed"] = speed
+        if args.speed == "auto":  # the speed auto planned at came from the log at its own pace
+            figures["max_exact_speed"] = min(1.0, best)
     if args.out:
         try:
             traj.to_csv(args.out, names=cfg.joint_names)
@@ -128,6 +136,9 @@ def cmd_plan(args, cfg, out) -> int:
         figures["plot"] = str(args.plot)
     figures["notes"] = list(report.notes)
     human = human_summary(figures) + "".join(f"\n  {k}: {figures[k]}" for k in ("trajectory_csv", "plot") if k in figures)
+    if args.log is not None:
+        human += (f"\n  planned at {speed:.3f} x real time; max exact speed {figures.get('max_exact_speed', 0):.3f} "
+                  f"(the fastest it follows the whole log within 0.05°)")
     out.result(figures, human)
     return EXIT_OK
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 from controller.cli.inputs import add_log_options, add_outputs, log_window
 from controller.cli.output import Progress
 from controller.cli.runs import command_errors, end_of_run, print_run
-from controller.replay import replay
+from controller.replay import auto_speed, replay
 
 __all__ = ["register", "cmd_replay"]
 
@@ -23,8 +23,17 @@ def register(sub, parents) -> None:
 def cmd_replay(args, cfg, out) -> int:
     progress = Progress(not args.json, "replay")
     window = log_window(args, args.log)
+    planned = None
     with command_errors(cfg.bus.port):
+        best = None
+        if args.speed == "auto":
+            window, best, planned = auto_speed(cfg, window, progress.note)
         outcome = replay(cfg, window, clock=args.clock, dry_run=args.dry_run, record=args.record,
-                         report=args.report, render=args.render, progress=progress, note=progress.note)
-    print_run(outcome.summary, out)
+                         report=args.report, render=args.render, progress=progress, note=progress.note,
+                         planned=planned)
+    s = outcome.summary
+    if best is not None:  # the speed auto played at came from the log at its own pace
+        s["max_exact_speed"] = min(1.0, best)
+    line = f"played at {s['speed']:.3f} x real time; max exact speed {s.get('max_exact_speed', 0):.3f}"
+    print_run(s, out, {"speed": (s["speed"], line)})
     return 0 if outcome.result is None else end_of_run(outcome.result, out)

@@ -2,6 +2,7 @@
 and scale its clock by the playback speed (what `gimbal replay`, `plan --log` and `validate` play)."""
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -16,13 +17,24 @@ __all__ = ["LogWindow", "read_log_window"]
 @dataclass
 class LogWindow:
     """A window of `log` to play: t (N,) play times [s] from the window's first sample, already
-    divided by the playback speed; q (N, 4) its attitudes (rig base frame); dropped: samples the
-    reader dropped (missing attitude, or time not increasing)."""
+    divided by the playback `speed` (1 = the log's own pace); q (N, 4) its attitudes (rig base
+    frame); dropped: samples the reader dropped (missing attitude, or time not increasing)."""
 
     log: AttitudeLog
     t: np.ndarray
     q: np.ndarray
     dropped: int
+    speed: float = 1.0
+
+    def at_speed(self, speed: float) -> "LogWindow":
+        """The same window played at `speed` x real time (LogError unless a positive number)."""
+        _check_speed(speed)
+        return dataclasses.replace(self, t=self.t * (self.speed / float(speed)), speed=float(speed))
+
+
+def _check_speed(speed) -> None:
+    if not (isinstance(speed, (int, float)) and math.isfinite(speed) and speed > 0):
+        raise LogError(f"--speed must be a positive number or 'auto', got {speed!r}")
 
 
 def read_log_window(path, *, format: str = "auto", topic=None, columns=None, yaw_origin: str = "first",
@@ -31,8 +43,7 @@ def read_log_window(path, *, format: str = "auto", topic=None, columns=None, yaw
     origin ("first" or "absolute"), keep [start, end] s from its first sample (None: its ends) and
     play it at `speed` x real time. Raises LogError with a one-line reason naming the file or the
     option that is wrong."""
-    if not (isinstance(speed, (int, float)) and math.isfinite(speed) and speed > 0):
-        raise LogError(f"--speed must be a positive number, got {speed:g}")
+    _check_speed(speed)
     try:
         log = read_attitude_log(path, format=format, topic=topic, columns=columns)
     except OSError as exc:
@@ -51,4 +62,4 @@ def read_log_window(path, *, format: str = "auto", topic=None, columns=None, yaw
         raise LogError(f"{path}: fewer than 2 samples between {first:g} s and {last:g} s "
                        f"(the log lasts {log.duration:.3f} s)")
     t = (log.t[keep] - log.t[keep][0]) / speed
-    return LogWindow(log, t, log.q[keep], int(log.dropped + log.non_increasing))
+    return LogWindow(log, t, log.q[keep], int(log.dropped + log.non_increasing), float(speed))

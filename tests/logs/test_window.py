@@ -23,6 +23,18 @@ def test_window_cuts_and_scales_the_clock(tmp_path):
     assert w.dropped == 0 and w.t[0] == 0.0
 
 
+def test_a_window_replayed_at_another_speed_rescales_its_clock(tmp_path):
+    path, t, _ = _csv(tmp_path)
+    w = read_log_window(path, speed=2.0, yaw_origin="absolute")
+    assert w.speed == 2.0
+    slow = w.at_speed(0.25)
+    assert slow.speed == 0.25
+    np.testing.assert_allclose(slow.t, t / 0.25, atol=1e-9)
+    np.testing.assert_array_equal(slow.q, w.q)
+    with pytest.raises(LogError, match="--speed"):
+        w.at_speed(-1.0)
+
+
 def test_yaw_origin_first_starts_at_yaw_zero(tmp_path):
     path, _, _ = _csv(tmp_path, yaw0_deg=40.0)
     w = read_log_window(path)
