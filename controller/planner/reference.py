@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from controller.planner.paths import LOCKED_MARGIN, joint_rates, track_branches
-from controller.rotation import slerp
+from controller.rotation import quat_continuous, slerp
 from controller.trajectory import QuaternionSpline
 
 __all__ = ["GridReference", "grid_reference", "reference_rates", "Gap"]
@@ -53,6 +53,46 @@ class GridReference:
         return int(self.t.shape[0])
 
 
+END_PAD = 8  # extrapolated keyframes past each end of a piece (see _padded_spline)
+
+
+def _padded_spline(t, q) -> QuaternionSpline:
+    """The C2 spline of one piece (t (n,) s, q (n, 4)), built with END_PAD keyframes extrapolated
+    past each end (the cubic through the last four keyframes, at the end's own spacing): the
+    spline's natural end condition (zero second derivative) then falls outside the log, where its
+    effect has died away, instead of bending the path (and its jerk) at the log's first and last
+    samples. Pieces of fewer than four samples are splined as they are."""
+    n = t.shape[0]
+    if n < 4:
+        return QuaternionSpline(t, q)
+    y = quat_continuous(q)
+    parts_t, parts_q = [t], [y]
+    for side in (0, 1):
+        tt = t[:4] if side == 0 else t[-4:]
+        yy = y[:4] if side == 0 else y[-4:]
+        h = (tt[1] - tt[0]) if side == 0 else (tt[-1] - tt[-2])
+        step = -h if side == 0 else h
+        new_t = (tt[0] if side == 0 else tt[-1]) + step * np.arange(1, END_PAD + 1)
+        # Lagrange cubic through the four end keyframes, evaluated at new_t (per quaternion component)
+        basis = np.ones((END_PAD, 4))
+        for i in range(4):
+            for m in range(4):
+                if m != i:
+                    basis[:, i] *= (new_t - tt[m]) / (tt[i] - tt[m])
+        new_q = basis @ yy
+        if side == 0:
+            parts_t.insert(0, new_t[::-1])
+            parts_q.insert(0, new_q[::-1])
+        else:
+            parts_t.append(new_t)
+            parts_q.append(new_q)
+    qq = np.concatenate(parts_q)
+    norm = np.linalg.norm(qq, axis=1, keepdims=True)
+    if np.any(norm < 1e-6):  # a wild extrapolation (a jump at an end): spline the piece as it is
+        return QuaternionSpline(t, q)
+    return QuaternionSpline(np.concatenate(parts_t), qq / norm)
+
+
 def grid_reference(gimbal, times, quats, rate_hz: float, gap_threshold_s: float) -> GridReference:
     """The GridReference of the validated log (times (N,) s strictly increasing, quats (N, 4) unit):
     the grid spans from the first sample to the last (a last partial period is dropped); the log is
@@ -78,7 +118,7 @@ def grid_reference(gimbal, times, quats, rate_hz: float, gap_threshold_s: float)
         if i1 - i0 == 1:
             q[ks] = quats[i0]
         else:
-            q[ks], omega[ks], omega_dot[ks] = QuaternionSpline(rel[i0:i1], quats[i0:i1]).sample(t[ks])
+            q[ks], omega[ks], omega_dot[ks] = _padded_spline(rel[i0:i1], quats[i0:i1]).sample(t[ks])
         valid[ks] = True
         piece[ks] = len(spans)
         spans.append((k0, k1, int(i0), int(i1)))
