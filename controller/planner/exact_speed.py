@@ -174,7 +174,10 @@ def max_exact_speed(planner, ref, th, thd, thdd, code, lock, projected, multi_tu
             break
         lo_s = max(float(cand[k]), MIN_SPEED)
         a, b = stretch.region(k, best)
-        if stretch.error(k, best) > tol:
+        # the plan itself (speed 1) is known to miss: the most binding stretch is taken to miss at
+        # the cap without re-planning a stretch that long
+        known_miss = best == cap == 1.0 and plan_error_deg is not None and plan_error_deg > tol and b - a > 4 * PAD
+        if known_miss or stretch.error(k, best) > tol:
             if stretch.error(k, lo_s) > tol:
                 j = int(np.argmin(sk[k]))
                 kind = "a jump it cannot make (an unwind or the lock)" if sk[k, j] == 0 else "its rate limits"

@@ -26,7 +26,8 @@ from controller.planner.feasibility import OK, piece_codes, position_jumps
 from controller.planner.limits import Limits
 from controller.planner.lock_pass import repair_lock_passes
 from controller.planner.smoothing import blend_weights, choose_guide, smooth_run, smoothed
-from controller.planner.transitions import ACC_PLANNING_FRACTION, JERK_PLANNING_FRACTION, planning_limits, target_rates
+from controller.planner.transitions import (ACC_PLANNING_FRACTION, JERK_PLANNING_FRACTION, RATE_MARGIN, planning_limits,
+                                            target_rates)
 from controller.planner.zero_phase import smooth_reference
 
 __all__ = ["chain_joint", "JointWindows", "ChainResult", "CHAIN_STEP", "evaluate_segments", "repair_reference",
@@ -144,6 +145,31 @@ def evaluate_segments(segs, dt):
     return np.concatenate(out_idx), vals[:, 0], vals[:, 1], vals[:, 2]
 
 
+def _hold(v: float, a: float, vmax: float, amax: float, jmax: float):
+    """transitions.target_rates for one joint in plain floats (the chain calls it per segment)."""
+    if not math.isfinite(v):
+        v = 0.0
+    if not math.isfinite(a):
+        a = 0.0
+    vl, al = RATE_MARGIN * vmax, RATE_MARGIN * amax
+    v = min(max(v, -vl), vl)
+    a = min(max(a, -al), al)
+    if (a > 0.0) == (v > 0.0) and a != 0.0 and v != 0.0:
+        room = math.sqrt(max(2.0 * jmax * (vl - abs(v)), 0.0)) * RATE_MARGIN
+        a = min(max(a, -room), room)
+    return v, a
+
+
+def _next_anchor(ok_idx, k: int, side: int, lo: int, hi: int) -> int:
+    """The nearest index of the sorted `ok_idx` at or before k (side -1, not below lo) or at or after
+    k (side +1, not above hi); lo or hi when there is none."""
+    if side < 0:
+        i = np.searchsorted(ok_idx, k, side="right") - 1
+        return max(lo, int(ok_idx[i])) if i >= 0 else lo
+    i = np.searchsorted(ok_idx, k, side="left")
+    return min(hi, int(ok_idx[i])) if i < ok_idx.size else hi
+
+
 def _waypoint(w: int, h: int, stop: int, jump_after: dict, jumps) -> int:
     """The sample h waypoints after w: CHAIN_STEP samples each, never past `stop` (the window's end,
     or after it the next window's start) and never inside a jump (the first waypoint from a jump's
@@ -204,8 +230,8 @@ def chain_joint(limits: Limits, j: int, p_ref, v_ref, a_ref, guide, anchorable, 
                 nxt = _waypoint(w, h, stop, jump_after, windows.jumps)
                 on_ref = nxt >= end
                 src_p, src_v, src_a = (p_ref, v_ref, a_ref) if on_ref else (guide, gd_v, gd_a)
-                tv, ta = target_rates(pl, np.array([src_v[nxt]]), np.array([src_a[nxt]]))
-                tp, tv, ta = min(max(float(src_p[nxt]), lo), hi), float(tv[0]), float(ta[0])
+                tv, ta = _hold(float(src_v[nxt]), float(src_a[nxt]), vmax, amax, jmax)
+                tp = min(max(float(src_p[nxt]), lo), hi)
                 T = (nxt - w) * dt
                 traj = planner.plan(p, v, acc, tp, tv, ta, T)
                 reached = traj.duration <= T + 1e-9
@@ -219,8 +245,8 @@ def chain_joint(limits: Limits, j: int, p_ref, v_ref, a_ref, guide, anchorable, 
                 nxt = _waypoint(w, 1, stop, jump_after, windows.jumps)
                 on_ref = nxt >= end
                 src_p, src_v, src_a = (p_ref, v_ref, a_ref) if on_ref else (guide, gd_v, gd_a)
-                tv, ta = target_rates(pl, np.array([src_v[nxt]]), np.array([src_a[nxt]]))
-                tp, tv, ta = min(max(float(src_p[nxt]), lo), hi), float(tv[0]), float(ta[0])
+                tv, ta = _hold(float(src_v[nxt]), float(src_a[nxt]), vmax, amax, jmax)
+                tp = min(max(float(src_p[nxt]), lo), hi)
                 traj = planner.plan(p, v, acc, tp, tv, ta, 0.0)
                 reached = False  # (should it arrive early, it goes on with the target's motion)
                 pp, vv, aa = traj.at_time((nxt - w) * dt)
@@ -291,20 +317,18 @@ def _direct(limits, th, thd, thdd, s, e, cols, lo, hi, holdable, dt, reach=None)
     a, b = s, e - 1
     if reach is not None:
         lo, hi = max(lo, s - reach), min(hi, e - 1 + reach)
+    ok_idx = np.flatnonzero(holdable[lo:hi + 1][:, cols].all(axis=1)) + lo
+    planners = {j: _Planner1(pl.velocity[j], pl.acceleration[j], pl.jerk[j]) for j in cols}
     for _ in range(60):
-        a, b = max(lo, s - m), min(hi, e - 1 + m)
-        while a > lo and not holdable[a, cols].all():
-            a -= 1
-        while b < hi and not holdable[b, cols].all():
-            b += 1
+        a = _next_anchor(ok_idx, max(lo, s - m), -1, lo, hi)
+        b = _next_anchor(ok_idx, min(hi, e - 1 + m), +1, lo, hi)
         T = (b - a) * dt
         miss = 0.0
         trajs = []
         for j in cols:
-            traj = _Planner1(pl.velocity[j], pl.acceleration[j], pl.jerk[j]).plan(
-                float(th[a, j]), float(np.clip(thd[a, j], -pl.velocity[j], pl.velocity[j])),
-                float(np.clip(thdd[a, j], -pl.acceleration[j], pl.acceleration[j])),
-                float(th[b, j]), float(thd[b, j]), float(thdd[b, j]), T) if T > 0 else None
+            vj, aj = float(pl.velocity[j]), float(pl.acceleration[j])
+            traj = planners[j].plan(float(th[a, j]), min(max(float(thd[a, j]), -vj), vj), min(max(float(thdd[a, j]), -aj), aj),
+                                    float(th[b, j]), float(thd[b, j]), float(thdd[b, j]), T) if T > 0 else None
             if traj is None:
                 miss = max(miss, dt)
                 continue
@@ -317,7 +341,7 @@ def _direct(limits, th, thd, thdd, s, e, cols, lo, hi, holdable, dt, reach=None)
             return a, b, trajs
         if a == lo and b == hi:
             break
-        m = max(int(m * 1.3) + 1, m + int(math.ceil(0.5 * miss / dt)))
+        m = max(int(m * 1.5) + 1, m + int(math.ceil(0.5 * miss / dt)))
     return a, b, None
 
 
@@ -354,10 +378,8 @@ def _windows(limits, piece, gap_spans, th, thd, thdd, bad, jump, holdable, ancho
                     direct[j].append((a, b))
                 continue
             ga, gb, radius = choose_guide(th[:, cols], s, e - 1, lo, hi, dt, vmax[cols], amax[cols], jmax[cols])
-            while ga > lo and not anchorable[ga, cols].all():
-                ga -= 1
-            while gb < hi and not anchorable[gb, cols].all():
-                gb += 1
+            ok_idx = np.flatnonzero(anchorable[lo:hi + 1][:, cols].all(axis=1)) + lo
+            ga, gb = _next_anchor(ok_idx, ga, -1, lo, hi), _next_anchor(ok_idx, gb, +1, lo, hi)
             if trajs is not None and score is not None:
                 u0, u1 = min(a, ga), max(b, gb)
                 cand = th[u0:u1 + 1].copy()

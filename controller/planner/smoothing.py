@@ -93,14 +93,24 @@ def choose_guide(r, s: int, e: int, lo: int, hi: int, dt: float, vmax, amax, jma
     whose guide over s - 2 radius .. e + 2 radius is, on s..e, inside the guide fractions of the limits (vmax,
     amax, jmax (J,)), else the one that came nearest (a steady excess no kernel removes: the chain
     that follows the guide falls behind and catches up). Returns (a, b, radius)."""
-    best = None
-    for radius in RADII:
+    def attempt(i):
+        radius = RADII[i]
         pad = 2 * radius + EDGE_SAMPLES + 1
         a, b = max(lo, s - pad), min(hi, e + pad)
         g = smooth_run(r, a, b, radius, lo, hi)
-        worst = _violation(g[max(0, s - a - 3):e - a + 4], dt, vmax, amax, jmax)  # on the stretch itself
-        if worst <= 1.0:
-            return a, b, radius
-        if best is None or worst < best[0]:
-            best = (worst, a, b, radius)
-    return best[1], best[2], best[3]
+        return _violation(g[max(0, s - a - 3):e - a + 4], dt, vmax, amax, jmax), a, b, radius  # on the stretch
+
+    # the violation falls with the radius (until a steady excess no kernel removes): bisect for the
+    # smallest feasible radius, keeping the best seen when none is
+    tried = {}
+    lo_i, hi_i = 0, len(RADII) - 1
+    while lo_i <= hi_i:
+        mid = (lo_i + hi_i) // 2
+        tried[mid] = attempt(mid)
+        if tried[mid][0] <= 1.0:
+            hi_i = mid - 1
+        else:
+            lo_i = mid + 1
+    ok = [i for i, x in tried.items() if x[0] <= 1.0]
+    pick = min(ok) if ok else min(tried, key=lambda i: tried[i][0])
+    return tried[pick][1], tried[pick][2], tried[pick][3]
