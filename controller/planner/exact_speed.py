@@ -19,7 +19,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from controller.planner.feasibility import BIG_JUMP_RAD, JUMP, JUMP_TOLERANCE_RAD, OK, POSITION, VELOCITY
+from controller.planner.feasibility import (BIG_JUMP_RAD, JUMP, JUMP_TOLERANCE_RAD, OK, POSITION, VELOCITY,
+                                            inner_limits)
 from controller.planner.joint_trajectory import peak_interval_jerk
 from controller.planner.limits import Limits
 from controller.planner.repair import make_feasible, runs
@@ -112,7 +113,7 @@ class _Stretch:
     def error(self, k: int, speed: float) -> float:
         """Max attitude error [deg] outside gaps of the plan over the region of k at `speed`."""
         a, b = self.region(k, speed)
-        lim = _scaled(self.planner.limits, speed)
+        lim = _scaled(inner_limits(self.planner.limits), speed)
         sl = slice(a, b)
         piece = self.ref.piece[sl]
         code = np.where(self.sk[sl] < speed, self.code[sl], OK).astype(np.int8)
@@ -145,7 +146,7 @@ def max_exact_speed(planner, ref, th, thd, thdd, code, lock, projected, multi_tu
             k = int(np.flatnonzero(projected)[int(np.argmax(miss))])
             return ExactSpeed(0.0, f"attitudes outside the rig's reach, up to {miss.max():.2f}° at log time {ref.t[k]:.3f} s")
     dt = 1.0 / planner.rate_hz
-    sk = binding_speeds(planner.limits, th, thd, thdd, code, ref.piece, dt)
+    sk = binding_speeds(inner_limits(planner.limits), th, thd, thdd, code, ref.piece, dt)
     stretch = _Stretch(planner, ref, th, thd, thdd, sk, code, lock, multi_turn)
     gap_speed = []
     for g in ref.gaps:  # a gap's bridge binds where it no longer fits the gap's time

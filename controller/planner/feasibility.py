@@ -10,7 +10,7 @@ from controller.planner.limits import Limits
 from controller.planner.transitions import RATE_MARGIN
 
 __all__ = ["feasibility_codes", "OK", "VELOCITY", "ACCELERATION", "JERK", "POSITION", "JUMP", "CODE_NAMES",
-           "JUMP_TOLERANCE_RAD", "position_jumps", "BIG_JUMP_RAD", "piece_codes"]
+           "JUMP_TOLERANCE_RAD", "position_jumps", "BIG_JUMP_RAD", "piece_codes", "inner_limits", "STOP_MARGIN_RAD"]
 
 OK, VELOCITY, ACCELERATION, JERK, POSITION, JUMP = 0, 1, 2, 3, 4, 5
 CODE_NAMES = {VELOCITY: "velocity", ACCELERATION: "acceleration", JERK: "jerk", POSITION: "position",
@@ -18,6 +18,15 @@ CODE_NAMES = {VELOCITY: "velocity", ACCELERATION: "acceleration", JERK: "jerk", 
 # A position step this far [rad] from what the sampled velocities explain is a jump (an unwind, a
 # branch switch, or a rate that is infinite at the lock).
 JUMP_TOLERANCE_RAD = 1e-2
+STOP_MARGIN_RAD = 1e-5  # follow() plans this far inside every stop (1 kHz interpolation round-off stays inside)
+
+
+def inner_limits(limits: Limits) -> Limits:
+    """`limits` with every stop moved STOP_MARGIN_RAD inwards: what follow() plans against."""
+    pos = limits.position + np.array([STOP_MARGIN_RAD, -STOP_MARGIN_RAD])
+    return Limits(pos, limits.velocity, limits.acceleration, limits.jerk)
+
+
 # A step this far [rad] from what the velocities explain is a discontinuity of the reference itself
 # (a whole turn, a branch switch), not fast motion: it is crossed by one transition, never smoothed.
 BIG_JUMP_RAD = 0.3

@@ -24,7 +24,7 @@ import numpy as np
 
 from controller.planner.branches import MULTI_TURN_SPAN_RAD, choose_states
 from controller.planner.exact_speed import max_exact_speed
-from controller.planner.feasibility import CODE_NAMES, piece_codes
+from controller.planner.feasibility import CODE_NAMES, inner_limits, piece_codes
 from controller.planner.joint_trajectory import JointTrajectory, measure
 from controller.planner.projection import project_into_limits
 from controller.planner.reference import grid_reference, reference_rates
@@ -35,14 +35,14 @@ from controller.planner.transitions import ruckig_between
 from controller.rotation import angle_between
 from controller.trajectory import validate_timed_quats
 
-__all__ = ["follow", "joint_reference"]
+__all__ = ["follow", "joint_reference", "attitude_score"]
 
 
 def joint_reference(planner, times, quats, start_theta=None):
     """Steps 1-4 of follow() for the validated log: (GridReference, theta, theta_dot, theta_ddot
     (K, 3) on the grid (gaps: the straight line between their ends, rates 0), projected (K,) bool
     (moved to the nearest reachable attitude), changes (branches.choose_states))."""
-    gimbal, limits, rate = planner.gimbal, planner.limits, planner.rate_hz
+    gimbal, limits, rate = planner.gimbal, inner_limits(planner.limits), planner.rate_hz
     dt = 1.0 / rate
     ref = grid_reference(gimbal, times, quats, rate, planner.gap_threshold_s)
     branch, offset, changes = choose_states(limits, rate, ref.fam, ref.valid, ref.piece, start_theta)
@@ -91,7 +91,7 @@ def follow(planner, times, quats, start_theta=None, max_speed: float = 1.0):
     times, quats = validate_timed_quats(times, quats, "follow")
     if start_theta is not None:
         start_theta = planner.check_start(start_theta)
-    gimbal, limits, rate = planner.gimbal, planner.limits, planner.rate_hz
+    gimbal, limits, rate = planner.gimbal, inner_limits(planner.limits), planner.rate_hz
     dt = 1.0 / rate
     ref, th, thd, thdd, projected, changes = joint_reference(planner, times, quats, start_theta)
     K = ref.n
@@ -157,7 +157,7 @@ def follow(planner, times, quats, start_theta=None, max_speed: float = 1.0):
     plan_err = float(err_log[in_log].max()) if in_log.any() else 0.0
     speed = max_exact_speed(planner, ref, th, thd, thdd, code, lock, projected, multi_turn, max_speed, plan_err)
     notes.append(f"max exact speed {speed.speed:.3f} ({speed.reason})")
-    usage = measure(traj, limits, rate_hz=None)
+    usage = measure(traj, planner.limits, rate_hz=None)
     report = PlanReport(
         duration=traj.duration,
         orientation_error_deg=err,

@@ -26,7 +26,7 @@ def track_branches(gimbal: Gimbal, q: np.ndarray) -> np.ndarray:
     q = np.asarray(q, dtype=np.float64)
     n = q.shape[0]
     sols = gimbal.inverse(q)  # (N, 2, 3)
-    locked = gimbal.margin_of(q) < LOCKED_MARGIN
+    locked = gimbal.singularity_margin(sols[:, 0]) < LOCKED_MARGIN  # the same on both branches
     free = np.flatnonzero(~locked)
     out = np.empty((n, 2, 3))
     if free.size == 0:
@@ -37,18 +37,28 @@ def track_branches(gimbal: Gimbal, q: np.ndarray) -> np.ndarray:
                 ref[b] = gimbal.nearest(q[k], ref[b])
             out[k] = ref
         return out
-    fs = sols[free]
+    fs = sols if free.size == n else sols[free]
+    two_pi = 2.0 * np.pi
     if free.size > 1:
         a, b = fs[:-1], fs[1:]
-        same = np.abs(wrap_angle(a[:, 0] - b[:, 0])).sum(-1) + np.abs(wrap_angle(a[:, 1] - b[:, 1])).sum(-1)
-        swap = np.abs(wrap_angle(a[:, 0] - b[:, 1])).sum(-1) + np.abs(wrap_angle(a[:, 1] - b[:, 0])).sum(-1)
+        # per-joint differences wrapped to +-pi (round, not mod: one pass each)
+        d_same = b - a
+        d_same -= two_pi * np.round(d_same / two_pi)
+        d_swap = b[:, ::-1] - a
+        d_swap -= two_pi * np.round(d_swap / two_pi)
+        same = np.abs(d_same).sum(axis=(1, 2))
+        swap = np.abs(d_swap).sum(axis=(1, 2))
         parity = np.concatenate(([0], np.cumsum(swap < same) % 2))
     else:
         parity = np.zeros(1, dtype=int)
-    idx = np.arange(free.size)
-    path0 = fs[idx, parity]
-    path1 = fs[idx, 1 - parity]
-    paths = np.unwrap(np.stack((path0, path1), axis=1), axis=0)  # (F, 2, 3)
+    ordered = np.where((parity == 1)[:, None, None], fs[:, ::-1], fs)  # (F, 2, 3): path 0 first
+    # unwrap each joint of each path: the cumulative sum of the wrapped steps
+    steps = np.diff(ordered, axis=0)
+    steps -= two_pi * np.round(steps / two_pi)
+    paths = np.empty_like(ordered)
+    paths[0] = ordered[0]
+    np.cumsum(steps, axis=0, out=paths[1:])
+    paths[1:] += ordered[0]
     out[free] = paths
     if locked.any():
         lk = np.flatnonzero(locked)

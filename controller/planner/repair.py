@@ -35,6 +35,8 @@ __all__ = ["chain_joint", "JointWindows", "ChainResult", "CHAIN_STEP", "evaluate
 
 CHAIN_STEP = 4  # [samples] between the waypoints of a chain
 HORIZONS = (1, 2, 4)
+STOP_BRAKE_FRACTION = 0.5  # chains aim only at states that can stop before a stop braking this hard
+NEAR_STOP_RAD = 0.5  # [rad] within this of a stop a chain checks that it can still stop before it
 DIRECT_REACH = 120  # [samples] a stretch is crossed by one transition when one fits this far around it
 JUMP_REACH = 600  # [samples] how far around a discontinuity its transition may reach
 DIRECT_MAX_RUN = 30  # [samples] longer stretches (other than a discontinuity) are followed along a guide
@@ -77,6 +79,21 @@ class _Planner1:
         self.inp.max_jerk = [float(jmax)]
         self.otg = ruckig.Ruckig(1)
         self.traj = ruckig.Trajectory(1)
+
+    def brake(self, p0, v0, a0):
+        """The fastest stop (velocity and acceleration to 0) from (p0, v0, a0): a ruckig.Trajectory."""
+        if not hasattr(self, "stop_inp"):
+            self.stop_inp = ruckig.InputParameter(1)
+            self.stop_inp.control_interface = ruckig.ControlInterface.Velocity
+            for name in ("max_velocity", "max_acceleration", "max_jerk"):
+                setattr(self.stop_inp, name, getattr(self.inp, name))
+            self.stop_inp.target_velocity = [0.0]
+            self.stop_inp.target_acceleration = [0.0]
+        inp = self.stop_inp
+        inp.current_position, inp.current_velocity, inp.current_acceleration = [p0], [v0], [a0]
+        traj = ruckig.Trajectory(1)
+        self.otg.calculate(inp, traj)
+        return traj
 
     def plan(self, p0, v0, a0, p1, v1, a1, T):
         """A trajectory (a new ruckig.Trajectory) from (p0, v0, a0) to (p1, v1, a1) taking at least T s."""
@@ -145,8 +162,12 @@ def evaluate_segments(segs, dt):
     return np.concatenate(out_idx), vals[:, 0], vals[:, 1], vals[:, 2]
 
 
-def _hold(v: float, a: float, vmax: float, amax: float, jmax: float):
-    """transitions.target_rates for one joint in plain floats (the chain calls it per segment)."""
+def _hold(v: float, a: float, vmax: float, amax: float, jmax: float, p: float = 0.0, lo: float = -math.inf,
+          hi: float = math.inf):
+    """transitions.target_rates for one joint in plain floats (the chain calls it per segment), and
+    a target state at p [rad] that can still stop before the stops lo, hi: no faster toward a stop
+    than braking at STOP_BRAKE_FRACTION of the acceleration limit allows (no acceleration toward it
+    then)."""
     if not math.isfinite(v):
         v = 0.0
     if not math.isfinite(a):
@@ -154,6 +175,13 @@ def _hold(v: float, a: float, vmax: float, amax: float, jmax: float):
     vl, al = RATE_MARGIN * vmax, RATE_MARGIN * amax
     v = min(max(v, -vl), vl)
     a = min(max(a, -al), al)
+    brake = STOP_BRAKE_FRACTION * amax
+    room_hi = math.sqrt(2.0 * brake * max(hi - p, 0.0)) if math.isfinite(hi) else math.inf
+    room_lo = math.sqrt(2.0 * brake * max(p - lo, 0.0)) if math.isfinite(lo) else math.inf
+    if v > room_hi or (v > 0.5 * room_hi and a > 0.0):
+        v, a = min(v, room_hi), 0.0
+    if -v > room_lo or (-v > 0.5 * room_lo and a < 0.0):
+        v, a = max(v, -room_lo), 0.0
     if (a > 0.0) == (v > 0.0) and a != 0.0 and v != 0.0:
         room = math.sqrt(max(2.0 * jmax * (vl - abs(v)), 0.0)) * RATE_MARGIN
         a = min(max(a, -room), room)
@@ -207,6 +235,7 @@ def chain_joint(limits: Limits, j: int, p_ref, v_ref, a_ref, guide, anchorable, 
     gd_a = np.gradient(gd_v, dt) if K > 1 else np.zeros(K)
     jump_after = dict(windows.jumps)
     planner = _Planner1(vmax, amax, jmax)
+    limited = math.isfinite(lo) and hi - lo < 1e6
     wi = 0
     while wi < len(W):
         a, end = W[wi]
@@ -225,13 +254,14 @@ def chain_joint(limits: Limits, j: int, p_ref, v_ref, a_ref, guide, anchorable, 
                 wi += 1  # the chain runs into the next window: one window
                 end = max(end, W[wi][1])
             plan = None
+            p0, v0, a0 = p, v, acc
             stop = end if w < end else (W[wi + 1][0] if wi + 1 < len(W) else K - 1)
             for h in HORIZONS:  # the nearest waypoint it can reach exactly, else the farthest tried
                 nxt = _waypoint(w, h, stop, jump_after, windows.jumps)
                 on_ref = nxt >= end
                 src_p, src_v, src_a = (p_ref, v_ref, a_ref) if on_ref else (guide, gd_v, gd_a)
-                tv, ta = _hold(float(src_v[nxt]), float(src_a[nxt]), vmax, amax, jmax)
                 tp = min(max(float(src_p[nxt]), lo), hi)
+                tv, ta = _hold(float(src_v[nxt]), float(src_a[nxt]), vmax, amax, jmax, tp, lo, hi)
                 T = (nxt - w) * dt
                 traj = planner.plan(p, v, acc, tp, tv, ta, T)
                 reached = traj.duration <= T + 1e-9
@@ -245,12 +275,27 @@ def chain_joint(limits: Limits, j: int, p_ref, v_ref, a_ref, guide, anchorable, 
                 nxt = _waypoint(w, 1, stop, jump_after, windows.jumps)
                 on_ref = nxt >= end
                 src_p, src_v, src_a = (p_ref, v_ref, a_ref) if on_ref else (guide, gd_v, gd_a)
-                tv, ta = _hold(float(src_v[nxt]), float(src_a[nxt]), vmax, amax, jmax)
                 tp = min(max(float(src_p[nxt]), lo), hi)
+                tv, ta = _hold(float(src_v[nxt]), float(src_a[nxt]), vmax, amax, jmax, tp, lo, hi)
                 traj = planner.plan(p, v, acc, tp, tv, ta, 0.0)
                 reached = False  # (should it arrive early, it goes on with the target's motion)
                 pp, vv, aa = traj.at_time((nxt - w) * dt)
                 p, v, acc = pp[0], vv[0], aa[0]
+            if limited and (min(p, p0) - lo < NEAR_STOP_RAD or hi - max(p, p0) < NEAR_STOP_RAD):
+                # near a stop every state a chain leaves must be able to stop before it (position,
+                # velocity and acceleration: ruckig's fastest stop from it stays inside); else it
+                # brakes now, from the state it started from (which could)
+                ext = traj.position_extrema[0]
+                safe = ext.min >= lo and ext.max <= hi
+                if safe:
+                    stop_ext = planner.brake(p, v, acc).position_extrema[0]
+                    safe = stop_ext.min >= lo and stop_ext.max <= hi
+                if not safe:
+                    traj = planner.brake(p0, v0, a0)
+                    reached = False
+                    tp, tv, ta = p0, 0.0, 0.0
+                    pp, vv, aa = traj.at_time((nxt - w) * dt)
+                    p, v, acc = pp[0], vv[0], aa[0]
             segs.append((w, nxt - w, traj))
             w = nxt
             exact = on_ref and bool(anchorable[w]) and tv == v_ref[w] and ta == a_ref[w] and tp == p_ref[w]

@@ -46,7 +46,11 @@ def _blend(n: int, ramp: int) -> np.ndarray:
 
 def smoothed(r, a: int, b: int, radius: int, lo: int, hi: int) -> np.ndarray:
     """r (K, ...) over samples a..b filtered by the kernel of `radius`; samples lo..hi (inclusive)
-    bound the piece r is defined on, and beyond them the filter sees r's odd reflection."""
+    bound the piece r is defined on, and beyond them the filter sees r's odd reflection (a piece
+    shorter than the kernel gets the widest kernel it can reflect)."""
+    radius = max(0, min(radius, hi - lo))
+    if radius == 0:
+        return r[a:b + 1].copy()
     lo_pad = max(lo, a - radius)
     hi_pad = min(hi, b + radius)
     seg = r[lo_pad:hi_pad + 1]

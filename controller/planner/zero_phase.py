@@ -17,6 +17,7 @@ import numpy as np
 
 from controller.planner.feasibility import JERK, JUMP, VELOCITY, feasibility_codes
 from controller.planner.limits import Limits
+from controller.planner.transitions import RATE_MARGIN
 
 __all__ = ["smooth_piece", "smooth_reference", "level_caps", "SMOOTH_RADII", "SMOOTH_JERK_FRACTION"]
 
@@ -25,6 +26,7 @@ SMOOTH_JERK_FRACTION = 0.85  # smoothed samples keep this fraction of the jerk l
 EDGE_C_S = 0.02  # [s] width of the edge correction of the odd reflection
 BUMP_ROUNDS = 0  # rounds of raising the level where the blended output still breaks a limit
 LOOK = 3  # [samples] a level counts as feasible at a sample when it is feasible this far around it
+LADDER_JERK_FRACTION = 1.0  # the ladder's guess keeps the difference of accelerations this far inside
 
 _B5 = np.array([1.0, 26.0, 66.0, 26.0, 1.0]) / 120.0  # quintic B-spline at the integers -2..2
 _B5_D1 = np.array([1.0, 10.0, 0.0, -10.0, -1.0]) / 24.0  # its first derivative at +2..-2 (np.convolve flips)
@@ -154,6 +156,18 @@ def _blend_spans(indicator, width: int, dt):
     return out
 
 
+def _rates_ok(limits, P, V, A, dt):
+    """(m, 3) bool: a cheap, stricter check of a level's rates (velocity, acceleration, and the
+    acceleration's differences against LADDER_JERK_FRACTION of the jerk limit): only the ladder's
+    first guess uses it; the blended output is checked with feasibility_codes."""
+    ok = (np.abs(V) <= RATE_MARGIN * limits.velocity) & (np.abs(A) <= RATE_MARGIN * limits.acceleration)
+    if P.shape[0] > 1:
+        j = np.abs(np.diff(A, axis=0)) > LADDER_JERK_FRACTION * limits.jerk * dt
+        ok[1:] &= ~j
+        ok[:-1] &= ~j
+    return ok
+
+
 def _rate_bad(code):
     return (code >= VELOCITY) & (code <= JERK)
 
@@ -182,16 +196,14 @@ def smooth_piece(limits: Limits, p, v, a, dt, bad, cap, couple):
         region = _dilate(open_.any(axis=1), SMOOTH_RADII[level - 1] + LOOK + 2)
         P, V, A = levels.get(level, region)
         for s, e in _spans(region, 256):
-            c = feasibility_codes(check, P[s:e], V[s:e], A[s:e], dt)
-            ok = ~_rate_bad(c)
-            for j in range(3):  # feasible LOOK samples either side
-                good = ok[:, j].copy()
-                for d in range(1, LOOK + 1):
-                    good[d:] &= ok[:-d, j]
-                    good[:-d] &= ok[d:, j]
-                hit = open_[s:e, j] & good
-                need[s:e, j][hit] = level
-                open_[s:e, j] &= ~hit
+            ok = _rates_ok(check, P[s:e], V[s:e], A[s:e], dt)
+            good = ok.copy()  # feasible LOOK samples either side
+            for d in range(1, LOOK + 1):
+                good[d:] &= ok[:-d]
+                good[:-d] &= ok[d:]
+            hit = open_[s:e] & good
+            need[s:e][hit] = level
+            open_[s:e] &= ~hit
         at_top = open_ & (top[:, None] <= level)
         need[at_top] = level
         open_ &= ~at_top
