@@ -21,12 +21,13 @@ import numpy as np
 
 from controller.planner.feasibility import (BIG_JUMP_RAD, JUMP, JUMP_TOLERANCE_RAD, OK, POSITION, VELOCITY,
                                             inner_limits)
-from controller.planner.joint_trajectory import peak_interval_jerk
+from controller.planner.feasibility import piece_codes
+from controller.planner.joint_trajectory import hermite_eval, peak_interval_jerk
 from controller.planner.limits import Limits
 from controller.planner.repair import make_feasible, runs
-from controller.planner.smoothing import RADII
+from controller.planner.smoothing import COUPLE_MARGIN_DEG, RADII, lock_side
 from controller.planner.transitions import RATE_MARGIN
-from controller.rotation import angle_between
+from controller.rotation import angle_between, slerp
 
 __all__ = ["max_exact_speed", "ExactSpeed", "binding_speeds", "EXACT_TOLERANCE_DEG", "MIN_SPEED"]
 
@@ -35,6 +36,8 @@ SEARCH_FRACTION = 0.8  # the search counts a stretch as within tolerance at this
 MIN_SPEED = 0.01  # slower than this counts as no speed at all
 BISECTION_STEPS = 9  # geometric bisection steps per stretch
 PAD = 2 * RADII[-1] + 8  # [samples] of reference each side of a stretch its repair may use
+VERIFY_STEPS = 8  # times the found speed may be backed off when a binding stretch misses as played
+VERIFY_BACKOFF = 0.97
 
 
 @dataclass
@@ -53,7 +56,7 @@ def binding_speeds(limits, th, thd, thdd, code, piece, dt) -> np.ndarray:
     K = th.shape[0]
     fin_v = np.where(np.isfinite(thd), np.abs(thd), 0.0)
     fin_a = np.where(np.isfinite(thdd), np.abs(thdd), 0.0)
-    with np.errstate(divide="ignore"):
+    with np.errstate(divide="ignore", over="ignore"):
         s = np.minimum(RATE_MARGIN * limits.velocity / fin_v, np.sqrt(RATE_MARGIN * limits.acceleration / fin_a))
     jerk = np.zeros((K, 3))
     for s0, e0 in runs(piece >= 0):
@@ -65,7 +68,7 @@ def binding_speeds(limits, th, thd, thdd, code, piece, dt) -> np.ndarray:
                                         np.where(np.isfinite(thdd[a:b]), thdd[a:b], 0.0), dt)
                 jerk[a:b - 1] = np.maximum(jerk[a:b - 1], jk)
                 jerk[a + 1:b] = np.maximum(jerk[a + 1:b], jk)
-    with np.errstate(divide="ignore"):
+    with np.errstate(divide="ignore", over="ignore"):
         s = np.minimum(s, np.cbrt(RATE_MARGIN * limits.jerk / jerk))
     # a small unexplained step is the grid's own trapezoid error on fast motion (it falls as speed^3);
     # a big one (a whole turn, a branch switch), a non-finite rate or a stop does not scale
@@ -73,7 +76,7 @@ def binding_speeds(limits, th, thd, thdd, code, piece, dt) -> np.ndarray:
     step = np.zeros((K, 3))
     step[1:] = np.abs(np.diff(th, axis=0) - 0.5 * dt * (v[1:] + v[:-1]))
     small = (code == JUMP) & (step < BIG_JUMP_RAD) & np.isfinite(thd) & np.isfinite(thdd)
-    with np.errstate(divide="ignore"):
+    with np.errstate(divide="ignore", over="ignore"):
         s = np.where(small, np.minimum(s, np.cbrt(JUMP_TOLERANCE_RAD / np.maximum(step, 1e-300))), s)
     s[((code == JUMP) & ~small) | (code == POSITION)] = 0.0
     s[piece < 0] = np.inf
@@ -131,6 +134,36 @@ class _Stretch:
         return float(err.max()) if err.size else 0.0
 
 
+    def played_error(self, k: int, speed: float) -> float:
+        """The same as `error`, but the region resampled as it plays at `speed` (the reference's
+        quintic interpolation at path times s k dt, its rates scaled by s and s^2) and planned under
+        the rig's own limits: what the plan at that speed does there (a region with a gap: `error`)."""
+        a, b = self.region(k, speed)
+        if np.any(self.ref.piece[a:b] < 0) or b - a < 4:
+            return self.error(k, speed)
+        t0, t1 = self.ref.t[a], self.ref.t[b - 1]
+        n = int(np.floor((t1 - t0) / (speed * self.dt) + 1e-9)) + 1
+        tau = t0 + speed * self.dt * np.arange(n)
+        sl = slice(a, b)
+        p, d1, d2 = hermite_eval(self.ref.t[sl], self.th[sl], self.thd[sl], self.thdd[sl], tau, derivatives=2)
+        v, acc = speed * d1, speed * speed * d2
+        lim = inner_limits(self.planner.limits)
+        piece = np.zeros(n, dtype=np.int64)
+        code = piece_codes(lim, piece, p, v, acc, self.dt)
+        lock = lock_side(self.planner.gimbal, p, COUPLE_MARGIN_DEG)
+        i = np.clip(np.searchsorted(self.ref.t[sl], tau, side="right") - 1, 0, b - a - 2)
+        q_ref = slerp(self.ref.q[a + i], self.ref.q[a + i + 1], (tau - self.ref.t[a + i]) / self.dt)
+        gimbal = self.planner.gimbal
+
+        def score(theta, part):
+            return float(np.sum(angle_between(gimbal.forward(theta), q_ref[part]) ** 2))
+        try:
+            out = make_feasible(lim, piece, [], p, v, acc, code, lock, self.dt, self.multi_turn, score)
+        except ValueError:
+            return float("inf")
+        return float(np.degrees(angle_between(gimbal.forward(out.p), q_ref)).max())
+
+
 def max_exact_speed(planner, ref, th, thd, thdd, code, lock, projected, multi_turn, cap: float = 1.0,
                     plan_error_deg: float | None = None) -> ExactSpeed:
     """The largest playback speed in [0, cap] (relative to the log's times) at which the plan of the
@@ -168,6 +201,7 @@ def max_exact_speed(planner, ref, th, thd, thdd, code, lock, projected, multi_tu
             best, reason = s_gap, why
     flat = sk.min(axis=1)
     done = np.zeros(flat.shape[0], dtype=bool)
+    binding = []
     while True:
         cand = np.where(done, np.inf, flat)
         k = int(np.argmin(cand))
@@ -193,4 +227,14 @@ def max_exact_speed(planner, ref, th, thd, thdd, code, lock, projected, multi_tu
             a, b = stretch.region(k, best)
         done[a:b] = True
         done[k] = True
+        binding.append(k)
+    # The search ran on the log's own grid; check the stretches it found binding as they play at
+    # that speed, and back off a little while one of them misses (the grids differ by round-off)
+    for _ in range(VERIFY_STEPS):
+        if best < MIN_SPEED:
+            break
+        reps = [s0 + int(np.argmin(flat[s0:e0])) for s0, e0 in runs(flat < best / VERIFY_BACKOFF)]
+        if not any(stretch.played_error(k, best) > tol for k in reps):
+            break
+        best *= VERIFY_BACKOFF
     return ExactSpeed(float(best) if best >= MIN_SPEED else 0.0, reason)
