@@ -38,6 +38,7 @@ BISECTION_STEPS = 9  # geometric bisection steps per stretch
 PAD = 2 * RADII[-1] + 8  # [samples] of reference each side of a stretch its repair may use
 VERIFY_STEPS = 8  # times the found speed may be backed off when a binding stretch misses as played
 VERIFY_BACKOFF = 0.97
+VERIFY_STRETCHES = 6  # the most binding stretches near the found speed are checked as played
 
 
 @dataclass
@@ -233,8 +234,9 @@ def max_exact_speed(planner, ref, th, thd, thdd, code, lock, projected, multi_tu
     for _ in range(VERIFY_STEPS):
         if best < MIN_SPEED:
             break
-        reps = [s0 + int(np.argmin(flat[s0:e0])) for s0, e0 in runs(flat < best / VERIFY_BACKOFF)]
-        if not any(stretch.played_error(k, best) > tol for k in reps):
+        reps = sorted(((float(flat[s0:e0].min()), s0 + int(np.argmin(flat[s0:e0])))
+                       for s0, e0 in runs(flat < best / VERIFY_BACKOFF)))[:VERIFY_STRETCHES]
+        if not any(stretch.played_error(k, best) > tol for _, k in reps):
             break
         best *= VERIFY_BACKOFF
     return ExactSpeed(float(best) if best >= MIN_SPEED else 0.0, reason)
