@@ -58,13 +58,14 @@ def choose_states(limits, rate_hz: float, fam, valid, piece, start_theta=None):
         for b0 in range(s0, s1, D):
             blocks.append((b0, min(s1, b0 + D)))
     B = len(blocks)
-    bmin = np.empty((B, 2, 3))
-    bmax = np.empty((B, 2, 3))
-    dur = np.empty(B)
-    for i, (s0, s1) in enumerate(blocks):
-        f = fam[s0:s1]
-        bmin[i], bmax[i] = f.min(axis=0), f.max(axis=0)
-        dur[i] = (s1 - s0) * dt
+    starts_b = np.array([b[0] for b in blocks])
+    stops_b = np.array([b[1] for b in blocks])
+    # per block min and max of both paths: reduceat over the samples of the blocks, packed
+    packed = fam[idx].reshape(-1, 6)  # the blocks tile the valid samples idx in order
+    offsets = np.searchsorted(idx, starts_b)
+    bmin = np.minimum.reduceat(packed, offsets, axis=0).reshape(B, 2, 3)
+    bmax = np.maximum.reduceat(packed, offsets, axis=0).reshape(B, 2, 3)
+    dur = (stops_b - starts_b) * dt
     first = fam[idx[0]]  # (2, 3)
     anchor = np.asarray(start_theta, dtype=float) if start_theta is not None else 0.5 * (lo + hi)
     ks = {}

@@ -32,10 +32,9 @@ from controller.planner.repair import make_feasible, runs
 from controller.planner.report import BoundWindow, PlanReport, pointing_error_deg
 from controller.planner.smoothing import COUPLE_MARGIN_DEG, lock_side
 from controller.planner.transitions import ruckig_between
-from controller.rotation import angle_between
 from controller.trajectory import validate_timed_quats
 
-__all__ = ["follow", "joint_reference", "attitude_score"]
+__all__ = ["follow", "joint_reference", "attitude_score", "chord_angle"]
 
 
 def joint_reference(planner, times, quats, start_theta=None):
@@ -70,12 +69,21 @@ def joint_reference(planner, times, quats, start_theta=None):
     return ref, th, thd, thdd, outside, changes
 
 
+def chord_angle(q0, q1):
+    """The rotation angle [rad] (n,) between unit quaternions q0, q1 (n, 4) from their chord:
+    4 asin(|q0 -+ q1| / 2), the sign taken so they are on the same side (accurate at 0 and at pi,
+    and a quarter of angle_between's work: no quaternion product)."""
+    dot = np.sum(q0 * q1, axis=-1)
+    d = q0 - np.where(dot[..., None] < 0.0, -q1, q1)
+    return 4.0 * np.arcsin(np.minimum(0.5 * np.sqrt(np.sum(d * d, axis=-1)), 1.0))
+
+
 def attitude_score(gimbal, q_ref, boresight):
     """score(theta (m, 3), slice) -> the sum of squared attitude errors [rad^2] of joints theta against
     q_ref[slice], plus the squared pointing errors of the boresight where the rig has one."""
     def score(theta, sl):
         q = gimbal.forward(theta)
-        cost = float(np.sum(angle_between(q, q_ref[sl]) ** 2))
+        cost = float(np.sum(chord_angle(q, q_ref[sl]) ** 2))
         if boresight is not None:
             cost += float(np.sum(np.radians(pointing_error_deg(q, q_ref[sl], boresight)) ** 2))
         return cost
@@ -120,7 +128,7 @@ def follow(planner, times, quats, start_theta=None, max_speed: float = 1.0):
     q_out = gimbal.forward(out_p)
     q_ref = np.concatenate((q_out[:n_lead], ref.q))
     exact_log = ref.valid & ~replaced.any(axis=1) & ~projected
-    err = np.degrees(angle_between(q_out, q_ref))
+    err = np.degrees(chord_angle(q_out, q_ref))
     err_log = err[n_lead:]
     bound = []
     for s, e in runs(~exact_log & ref.valid):
