@@ -4,7 +4,8 @@ For every log in ../shared/data/logs (each format, read by controller.logs.read_
 origin "first" as `gimbal replay` plays it) and the generated hard logs of sim.sensor_logs, on both
 rigs: RMS, p99 and max orientation error against the log's own clock on the control grid (capture
 gaps left out), of the plan and of the baseline, and the ratios plan / baseline.
-Goal (issue 12): RMS and p99 ratios at most 0.7 on every log, never above 1.0.
+Goal (issue 12): RMS and p99 ratios at most 0.7 on every log, never above 1.0. Errors below
+FLOOR_DEG count as FLOOR_DEG in the ratios (both followers are then exact for every purpose).
 
 Run: .venv/bin/python bench/follow_vs_causal.py [--no-shared] [--no-generated] [--duration S]
 """
@@ -28,6 +29,10 @@ from sim.sensor_logs import KINDS, sensor_log  # noqa: E402
 
 SHARED = ROOT.parent / "shared" / "data" / "logs"
 RIGS = ("attitude_rig", "camera_gimbal")
+# Errors below this count as this in the ratios: a hundredth of a degree is where the log's own
+# interpolation (slerp between its samples, against which both are measured, vs the plan's C2
+# spline) decides, not the follower; the plan's exactness tolerance is 0.02 deg.
+FLOOR_DEG = 0.01
 
 
 def stats(err):
@@ -43,7 +48,7 @@ def compare(rig, name, times, quats):
     e_plan, gap = clock_error(rig.gimbal, t, plan_theta, times, quats, rig.gap_threshold_s)
     e_base, _ = clock_error(rig.gimbal, t, base, times, quats, rig.gap_threshold_s)
     p, b = stats(e_plan[~gap]), stats(e_base[~gap])
-    ratio = [x / y if y > 1e-9 else (1.0 if x <= 1e-9 else float("inf")) for x, y in zip(p, b)]
+    ratio = [max(x, FLOOR_DEG) / max(y, FLOOR_DEG) for x, y in zip(p, b)]
     late = traj.duration - t[-1]
     print(f"{rig.name:14s} {name:34s} plan rms {p[0]:8.3f} p99 {p[1]:8.3f} max {p[2]:8.3f} | "
           f"causal rms {b[0]:8.3f} p99 {b[1]:8.3f} max {b[2]:8.3f} | ratio rms {ratio[0]:5.2f} p99 {ratio[1]:5.2f} "
@@ -58,7 +63,8 @@ def main() -> int:
     ap.add_argument("--duration", type=float, default=60.0, help="length of each generated log [s]")
     ap.add_argument("--seeds", type=int, default=1, help="generated logs per kind")
     args = ap.parse_args()
-    print("degrees; errors against the log's own clock on the control grid, gaps left out; ratio = plan / causal")
+    print("degrees; errors against the log's own clock on the control grid, gaps left out; "
+          f"ratio = plan / causal (errors below {FLOOR_DEG} deg count as {FLOOR_DEG})")
     worst = [0.0, 0.0]
     for rig_name in RIGS:
         rig = load_rig(ROOT / "config" / f"{rig_name}.toml")

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from controller.planner.paths import LOCKED_MARGIN, joint_rates, track_branches
+from controller.planner.paths import joint_rates, track_branches
 from controller.rotation import quat_continuous, slerp
 from controller.trajectory import QuaternionSpline
 
@@ -54,6 +54,9 @@ class GridReference:
 
 
 END_PAD = 8  # extrapolated keyframes past each end of a piece (see _padded_spline)
+# [rad] closer to the lock than this, J^-1 omega is round-off (its error grows as 1 / margin^2 in the
+# acceleration): the rates there are interpolated from the samples around (reference_rates)
+RATES_LOCK_MARGIN = 1e-4
 
 
 def _padded_spline(t, q) -> QuaternionSpline:
@@ -138,8 +141,8 @@ def grid_reference(gimbal, times, quats, rate_hz: float, gap_threshold_s: float)
 def reference_rates(gimbal, theta, omega, omega_dot, piece):
     """Joint velocity and acceleration (K, 3) of the joint path theta (K, 3) that realises omega,
     omega_dot (Jacobian inverse, paths.joint_rates), defined through the lock: where the margin is
-    below paths.LOCKED_MARGIN (the Jacobian is singular and J^-1 omega is 0/0 on a path through the
-    lock) the rates are interpolated from the nearest samples of the same gap-free piece (`piece`
+    below RATES_LOCK_MARGIN (the Jacobian is (nearly) singular and J^-1 omega is (nearly) 0/0 on a
+    path through the lock) the rates are interpolated from the nearest samples of the same gap-free piece (`piece`
     (K,) int, -1 in gaps, where the rates are 0). Non-finite where a whole piece sits at the lock."""
     thd = np.zeros_like(theta)
     thdd = np.zeros_like(theta)
@@ -147,7 +150,7 @@ def reference_rates(gimbal, theta, omega, omega_dot, piece):
     if not ok.any():
         return thd, thdd
     thd[ok], thdd[ok] = joint_rates(gimbal, theta[ok], omega[ok], omega_dot[ok])
-    locked = ok & ((gimbal.singularity_margin(np.where(ok[:, None], theta, 0.0)) < LOCKED_MARGIN)
+    locked = ok & ((gimbal.singularity_margin(np.where(ok[:, None], theta, 0.0)) < RATES_LOCK_MARGIN)
                    | ~np.isfinite(thd).all(axis=1) | ~np.isfinite(thdd).all(axis=1))
     if not locked.any():
         return thd, thdd

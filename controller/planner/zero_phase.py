@@ -28,9 +28,6 @@ BUMP_ROUNDS = 0  # rounds of raising the level where the blended output still br
 LOOK = 3  # [samples] a level counts as feasible at a sample when it is feasible this far around it
 LADDER_JERK_FRACTION = 1.0  # the ladder's guess keeps the difference of accelerations this far inside
 
-_B5 = np.array([1.0, 26.0, 66.0, 26.0, 1.0]) / 120.0  # quintic B-spline at the integers -2..2
-_B5_D1 = np.array([1.0, 10.0, 0.0, -10.0, -1.0]) / 24.0  # its first derivative at +2..-2 (np.convolve flips)
-_B5_D2 = np.array([1.0, 2.0, -6.0, 2.0, 1.0]) / 6.0  # its second derivative at -2..2
 
 
 def _kernel(radius: int):
@@ -61,8 +58,24 @@ def _extend(p, v, a, r, dt):
 
 
 def _conv(x, w):
-    """Columns of x (m, J) filtered by w (2r+1,), 'valid' part."""
-    return np.stack([np.convolve(x[:, j], w, mode="valid") for j in range(x.shape[1])], axis=1)
+    """Columns of x (m, J) filtered by w (2r+1,), 'valid' part: one convolution of the columns laid
+    end to end (each 'valid' part lies inside its own column)."""
+    m, J = x.shape
+    if J == 1:
+        return np.convolve(x[:, 0], w, mode="valid")[:, None]
+    full = np.convolve(x.T.reshape(-1), w, mode="valid")  # (J m - 2r,)
+    n = m - w.shape[0] + 1
+    return np.stack([full[j * m:j * m + n] for j in range(J)], axis=1)
+
+
+def _bspline(c, dt):
+    """The uniform quintic B-spline with coefficients c (m + 4, J) at its m knots inside: position,
+    first and second derivative (m, J) (5-tap stencils as shifted sums)."""
+    c0, c1, c2, c3, c4 = c[:-4], c[1:-3], c[2:-2], c[3:-1], c[4:]
+    p = (c0 + 26.0 * c1 + 66.0 * c2 + 26.0 * c3 + c4) / 120.0
+    v = (-c0 - 10.0 * c1 + 10.0 * c3 + c4) / (24.0 * dt)
+    a = (c0 + 2.0 * c1 - 6.0 * c2 + 2.0 * c3 + c4) / (6.0 * dt * dt)
+    return p, v, a
 
 
 def _runs(mask):
@@ -121,9 +134,7 @@ class _Levels:
             for s, e in _spans(_dilate(todo, 2), 4 * m + 64):
                 seg = self.ext[s + self.PAD - m:e + self.PAD + m]
                 c = _conv(seg, w) if w is not None else seg
-                P[s:e] = _conv(c, _B5)
-                V[s:e] = _conv(c, _B5_D1) / self.dt
-                A[s:e] = _conv(c, _B5_D2) / (self.dt * self.dt)
+                P[s:e], V[s:e], A[s:e] = _bspline(c, self.dt)
                 self.have[level][s:e] = True
         return self.vals[level]
 
