@@ -40,7 +40,9 @@ class PlanReport:
     path: str = "geodesic"
     time_added_s: float = 0.0
     time_added_reason: str = ""
-    gaps_bridged: list = field(default_factory=list)  # (t_start, t_end, bridge duration) per gap [s]
+    # follow(): (t_start, t_end, catch_up_s) per capture gap [s, log time]: catch_up_s 0 when the
+    # bridge fit inside the gap, else how long after t_end the plan was back on the log (the log's clock is kept)
+    gaps_bridged: list = field(default_factory=list)
     bound: list = field(default_factory=list)  # BoundWindow
     unwinds: list = field(default_factory=list)  # (t [s], joint name, turns)
     notes: list = field(default_factory=list)
