@@ -15,14 +15,16 @@ nothing before or after it is ever shifted).
    gap a bridge, and a chain of jerk-limited ruckig segments follows the guide from exact reference
    state to exact reference state (repair.chain_joint), catching up as fast as the limits allow
    where a bridge or a stretch does not fit its time.
-6. A lead-in from start_theta at rest (the only time ever added), the report, and the largest
-   playback speed at which the whole log is followed within EXACT_TOLERANCE_DEG (exact_speed).
+6. A lead-in from start_theta at rest (the only time ever added), the report with the departures
+   it announces (departures), and the largest playback speed at which the whole log is followed
+   within 0.05 deg (exact_speed).
 """
 from __future__ import annotations
 
 import numpy as np
 
 from controller.planner.branches import MULTI_TURN_SPAN_RAD, choose_states
+from controller.planner.departures import announce_departures
 from controller.planner.exact_speed import max_exact_speed
 from controller.planner.feasibility import CODE_NAMES, inner_limits, piece_codes
 from controller.planner.joint_trajectory import JointTrajectory, measure
@@ -165,6 +167,10 @@ def follow(planner, times, quats, start_theta=None, max_speed: float = 1.0):
     plan_err = float(err_log[in_log].max()) if in_log.any() else 0.0
     speed = max_exact_speed(planner, ref, th, thd, thdd, code, lock, projected, multi_turn, max_speed, plan_err)
     notes.append(f"max exact speed {speed.speed:.3f} ({speed.reason})")
+    departures = announce_departures(
+        t_out, err, np.concatenate((np.zeros((n_lead, 3), dtype=np.int8), code)), gimbal.names,
+        bridges=[(n_lead + g.before + 1, n_lead + g.after) for g in ref.gaps], limits=planner.limits,
+        changes=[(n_lead + k, dk, branch_changed) for k, branch_changed, dk in changes])
     usage = measure(traj, planner.limits, rate_hz=None)
     report = PlanReport(
         duration=traj.duration,
@@ -183,5 +189,6 @@ def follow(planner, times, quats, start_theta=None, max_speed: float = 1.0):
         notes=notes,
         exact=np.concatenate((np.ones(n_lead, dtype=bool), exact_log)),
         max_exact_speed=speed.speed,
+        departures=departures,
     )
     return traj, report
