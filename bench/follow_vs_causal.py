@@ -42,7 +42,7 @@ def stats(err):
 def compare(rig, name, times, quats):
     """One line of the table for the log (times, quats) on `rig`; returns (rms ratio, p99 ratio)."""
     planner = Planner.from_config(rig)
-    traj, _ = planner.follow(times, quats)
+    traj, report = planner.follow(times, quats)
     t, base = causal_follow(rig.gimbal, rig.limits, rig.rate_hz, times, quats, rig.gap_threshold_s)
     plan_theta = traj.sample(t)[0]
     e_plan, gap = clock_error(rig.gimbal, t, plan_theta, times, quats, rig.gap_threshold_s)
@@ -52,7 +52,7 @@ def compare(rig, name, times, quats):
     late = traj.duration - t[-1]
     print(f"{rig.name:14s} {name:34s} plan rms {p[0]:8.3f} p99 {p[1]:8.3f} max {p[2]:8.3f} | "
           f"causal rms {b[0]:8.3f} p99 {b[1]:8.3f} max {b[2]:8.3f} | ratio rms {ratio[0]:5.2f} p99 {ratio[1]:5.2f} "
-          f"max {ratio[2]:5.2f} | end {late:+.2f} s", flush=True)
+          f"max {ratio[2]:5.2f} | max exact speed {report.max_exact_speed:5.3f} | end {late:+.2f} s", flush=True)
     return ratio[0], ratio[1]
 
 

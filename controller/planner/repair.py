@@ -501,6 +501,11 @@ def make_feasible(limits: Limits, piece, gap_spans, th, thd, thdd, code, lock, d
     lock is still infeasible (lock_pass), then chained through what is left, each jump and each gap
     (repair_reference; `score` as there). `replaced` counts smoothed and pair-repaired samples too."""
     valid = (piece >= 0)[:, None]
+    K = th.shape[0]
+    if not gap_spans and not ((code != OK) & valid).any():
+        tv0, ta0 = target_rates(planning_limits(limits), thd[:1], thdd[:1])
+        if np.array_equal(tv0, thd[:1]) and np.array_equal(ta0, thdd[:1]):  # feasible: the reference itself
+            return Repaired(th.copy(), thd.copy(), thdd.copy(), np.zeros((K, 3), dtype=bool), [], [])
     sp, sv, sa, smoothed = smooth_reference(limits, piece, th, thd, thdd, code, lock != 0, dt)
     if smoothed.any():
         code = piece_codes(limits, piece, sp, sv, sa, dt)
