@@ -94,12 +94,14 @@ def lead_in(cfg, start, traj: JointTrajectory) -> JointTrajectory | None:
 
 
 def replay(cfg, window, *, clock: str = "wall", dry_run: bool = False, record=None, report=None,
-           render=None, progress=None, note=None, planned=None) -> ReplayOutcome:
+           render=None, progress=None, note=None, planned=None, watch=()) -> ReplayOutcome:
     """Replay the LogWindow `window` on the rig of `cfg` (a RigConfig; port "sim" starts the
     simulated rig on `clock` "virtual" or "wall"): plan it (or take `planned`, its (trajectory,
     report) from plan_log or auto_speed), move from where the joints are to its first state, play
     it against the log's own attitude on the log's own clock, and measure. `dry_run` plans and
-    reports only. Outputs: `record` (CSV of every tick), `report` (PNG), `render` (MP4/GIF, the
+    reports only. `watch`: objects that take every tick as it is recorded (a page showing the
+    replay live: controller.web.live.TickWatcher). Outputs: `record` (every tick: .csv, or .mcap
+    for Foxglove), `report` (PNG), `render` (MP4/GIF, the
     simulated rig only). `progress(k, n)` and `note(text)` are told how far it got.
 
     Raises before anything moves for bad input: PlanError, SessionError, GoalOutsideLimits, OSError
@@ -125,13 +127,19 @@ def replay(cfg, window, *, clock: str = "wall", dry_run: bool = False, record=No
         lead = lead_in(session.cfg, start, traj)
         segments = [] if lead is None else [Segment(lead, None, "lead-in")]
         segments.append(Segment(traj, timeline.target, timeline.label, plan.departure_labels))
-        res = play(session, segments, record=record, render=render, progress=progress)
+        trajs = [traj] if lead is None else [lead, traj]
+
+        def figures_of(res):
+            figures = run_summary(cfg, res, ("replay",), trajs, window.dropped, res.exit_reason, plan,
+                                  plan_offset_s=0.0 if lead is None else lead.duration, speed=speed)
+            figures["speed"] = speed
+            return figures
+
+        res = play(session, segments, record=record, render=render, progress=progress, figures=figures_of,
+                   watch=watch)
     finally:
         videos = session.close()
-    trajs = [traj] if lead is None else [lead, traj]
-    figures = run_summary(cfg, res, ("replay",), trajs, window.dropped, res.exit_reason, plan,
-                          plan_offset_s=0.0 if lead is None else lead.duration, speed=speed)
-    figures["speed"] = speed
+    figures = figures_of(res)
     if report:
         from controller.plots import write_report
         write_report(report, cfg, res, title=f"replay of {window.log.path}")

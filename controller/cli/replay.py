@@ -3,7 +3,7 @@ its figures, recording, report and video."""
 from __future__ import annotations
 
 from controller.cli.inputs import add_log_options, add_outputs, log_window
-from controller.cli.output import Progress
+from controller.cli.output import BadInput, Progress
 from controller.cli.runs import command_errors, end_of_run, print_run
 from controller.replay import auto_speed, replay
 
@@ -17,21 +17,48 @@ def register(sub, parents) -> None:
     add_log_options(p)
     p.add_argument("--dry-run", action="store_true", help="plan and report; move nothing")
     add_outputs(p)
+    p.add_argument("--web", default=None, metavar="[HOST:]PORT",
+                   help="show the replay live in the browser here (host 127.0.0.1 unless given)")
     p.set_defaults(handler=cmd_replay)
+
+
+def _page(args, cfg):
+    """The replay's page for --web (its URL printed first), or None. BadInput for a bad address."""
+    if args.web is None or args.dry_run:
+        return None
+    from controller.web import RigPage, WebError, parse_address
+
+    try:
+        page = RigPage(cfg, *parse_address(args.web), title=f"{cfg.name}: replay of {args.log}")
+    except WebError as exc:
+        raise BadInput(str(exc)) from None
+    print(f"web {page.url}", flush=True)
+    return page
 
 
 def cmd_replay(args, cfg, out) -> int:
     progress = Progress(not args.json, "replay")
     window = log_window(args, args.log)
     planned = None
-    with command_errors(cfg.bus.port):
-        best = None
-        if args.speed == "auto":
-            window, best, planned = auto_speed(cfg, window, progress.note)
-        outcome = replay(cfg, window, clock=args.clock, dry_run=args.dry_run, record=args.record,
-                         report=args.report, render=args.render, progress=progress, note=progress.note,
-                         planned=planned)
+    page = _page(args, cfg)
+    try:
+        watch = ()
+        if page is not None:
+            from controller.web.live import TickWatcher
+            watch = (TickWatcher(page),)
+        with command_errors(cfg.bus.port):
+            best = None
+            if args.speed == "auto":
+                window, best, planned = auto_speed(cfg, window, progress.note)
+            outcome = replay(cfg, window, clock=args.clock, dry_run=args.dry_run, record=args.record,
+                             report=args.report, render=args.render, progress=progress, note=progress.note,
+                             planned=planned, watch=watch)
+    finally:
+        if page is not None:
+            page.close()
     s = outcome.summary
+    if page is not None:
+        s["web"] = page.url
     if best is not None:  # the speed auto played at came from the log at its own pace
         s["max_exact_speed"] = min(1.0, best)
     line = f"played at {s['speed']:.3f} x real time; max exact speed {s.get('max_exact_speed', 0):.3f}"

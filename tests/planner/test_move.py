@@ -314,9 +314,22 @@ def test_rest_to_rest_time_is_ruckigs(distance, v, a, j):
     inp.current_position, inp.target_position = [0.0], [distance]
     inp.max_velocity, inp.max_acceleration, inp.max_jerk = [v], [a], [j]
     traj = ruckig.Trajectory(1)
-    ruckig.Ruckig(1).calculate(inp, traj)
+    try:
+        ruckig.Ruckig(1).calculate(inp, traj)
+    except ruckig.RuckigError:      # ruckig fails on some profile boundaries: ask it a hair inside
+        inp.max_jerk = [j * (1 - 1e-12)]
+        ruckig.Ruckig(1).calculate(inp, traj)
     assert float(rest_to_rest_time(distance, v, a, j)) == pytest.approx(traj.duration, rel=1e-9)
     assert float(rest_to_rest_time(-distance, v, a, j)) == float(rest_to_rest_time(distance, v, a, j))
+
+
+def test_straight_move_survives_ruckigs_profile_boundary():
+    # distance 20 with v = a = j = 10 is exactly where ruckig's step 1 fails
+    limits = Limits(np.array([[-50.0, 50.0]] * 3), np.full(3, 10.0), np.full(3, 10.0), np.full(3, 10.0))
+    end = np.array([19.999999999999996, 0.0, 0.0])
+    traj = straight_move(limits, np.zeros(3), end, 1000.0)
+    assert np.array_equal(traj.theta[-1], end) and traj.duration == pytest.approx(4.0, abs=2e-3)
+    assert measure(traj, limits).worst() <= 1.0 + 1e-9
 
 
 def test_straight_move_is_exact_at_1khz_and_straight(project_root):
@@ -369,6 +382,7 @@ def test_split_window_is_where_the_split_costs_the_tolerance():
 @settings(max_examples=60, deadline=None)
 @given(st.sampled_from(range(4)), st.lists(st.floats(-3.1, 3.1), min_size=6, max_size=6))
 @example(2, [0.0, 5.960464477539063e-08, 0.0, 1.0, 1e-10, 3.0])  # closest inside, 1e-10 rad from the lock
+@example(0, [5.960464477539063e-08, 0.0, 0.0, 0.0, 0.0, 1.0])  # an arc at 90 deg margin throughout
 def test_closest_approach_of_the_geodesic_is_exact(k, angles):
     g = _lock_gimbals()[k]
     seg = SlerpSegment(g.forward(np.array(angles[:3])), g.forward(np.array(angles[3:])))
