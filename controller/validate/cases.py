@@ -21,14 +21,12 @@ from pathlib import Path
 from controller.config import ConfigError, load_rig
 from controller.logs import EXTENSIONS, FORMATS, LogError, detect_format
 
-__all__ = ["Case", "LogOptions", "ValidateError", "find_logs", "make_cases", "AUTO_SPEED", "AUTO_SPEED_UNAVAILABLE"]
+__all__ = ["Case", "LogOptions", "ValidateError", "find_logs", "make_cases", "AUTO_SPEED"]
 
-# `--speed auto`: replay each log at the fastest speed the rig still follows exactly (max_exact_speed,
-# issue 12). Until replay offers it, LogOptions.check refuses it with this one line; then the
-# value goes on unchanged to read_log_window / replay, the code path `gimbal replay` uses.
+# `--speed auto`: replay each log at the fastest speed the rig still follows exactly (its
+# max_exact_speed, issue 12), as `gimbal replay --speed auto` does (controller.replay.auto_speed);
+# a log exact only below controller.replay.MIN_AUTO_SPEED is that case's one-line error.
 AUTO_SPEED = "auto"
-AUTO_SPEED_UNAVAILABLE = ("--speed auto (replay at the fastest exact speed, issue 12) is not available in this "
-                          "version yet; give --speed S")
 
 
 class ValidateError(ValueError):
@@ -57,9 +55,7 @@ class LogOptions:
             raise ValidateError(f"--format {self.format}: expected auto or one of {', '.join(FORMATS)}")
         if self.yaw_origin not in ("first", "absolute"):
             raise ValidateError(f"--yaw-origin {self.yaw_origin}: expected first or absolute")
-        if self.speed == AUTO_SPEED:
-            raise ValidateError(AUTO_SPEED_UNAVAILABLE)
-        if not (isinstance(self.speed, (int, float)) and math.isfinite(self.speed)
+        if self.speed != AUTO_SPEED and not (isinstance(self.speed, (int, float)) and math.isfinite(self.speed)
                                              and self.speed > 0):
             raise ValidateError(f"--speed {self.speed}: expected a positive number or {AUTO_SPEED}")
         for flag, value in (("--start", self.start), ("--end", self.end)):

@@ -22,10 +22,10 @@ from pathlib import Path
 from controller.config import ConfigError, load_rig
 from controller.dynamixel import BusError, ModelMismatch
 from controller.logs import LogError, read_log_window
-from controller.replay import PlanError, replay
+from controller.replay import PlanError, auto_speed, replay
 from controller.rig import GoalOutsideLimits, RigError
 from controller.session import SessionError
-from controller.validate.cases import Case
+from controller.validate.cases import AUTO_SPEED, Case
 from controller.validate.verdict import OUTPUT_KEYS
 
 __all__ = ["run_case", "warm_up", "CaseRun", "CaseTimeout", "RECORDING", "REPORT"]
@@ -78,10 +78,17 @@ def run_case(case: Case, *, timeout_s: float | None = None, artifacts: bool = Fa
         try:
             cfg = load_rig(case.config).with_port("sim")
             o = case.options
+            auto = o.speed == AUTO_SPEED
             window = read_log_window(case.log, format=o.format, topic=o.topic, columns=o.columns,
-                                     yaw_origin=o.yaw_origin, start=o.start, end=o.end, speed=o.speed)
+                                     yaw_origin=o.yaw_origin, start=o.start, end=o.end,
+                                     speed=1.0 if auto else o.speed)
+            planned, best = None, None
+            if auto:  # the log's max exact speed, measured at its own pace, and the plan at it
+                window, best, planned = auto_speed(cfg, window)
             outcome = replay(cfg, window, clock="virtual", dry_run=case.dry_run, record=record, report=report,
-                             progress=progress)
+                             progress=progress, planned=planned)
+            if best is not None:
+                outcome.summary["max_exact_speed"] = min(1.0, best)
         except LogError as exc:
             return done(error=_line(exc), error_kind="log")
         except ConfigError as exc:

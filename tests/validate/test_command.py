@@ -3,12 +3,22 @@ bad usage as a one-line error with exit 2 before anything runs, and the discover
 files and folders. Dry runs (plans only) keep these fast."""
 from __future__ import annotations
 
+from pathlib import Path
+
+import numpy as np
 import pytest
 
 from controller.logs import EXTENSIONS
+from controller.rotation import quat_from_euler
 from controller.validate import AUTO_SPEED, ValidateError, find_logs, make_cases
 
 from .conftest import ATTITUDE, CAMERA, last_json, run_cli
+
+
+def _csv(path, t, euler_deg):
+    q = quat_from_euler(np.radians(euler_deg), "ZYX")
+    np.savetxt(path, np.column_stack((t, q)), delimiter=",", header="t,qw,qx,qy,qz", comments="", fmt="%.9f")
+    return path
 
 
 def _rigs(data: dict) -> list[str]:
@@ -44,7 +54,6 @@ def test_repeated_config_is_a_rig_each_and_the_global_config_still_works(short_l
     (["--jobs", "0"], "--jobs"),
     (["--port", "/dev/ttyUSB0"], "simulated rig only"),
     (["--clock", "wall"], "invalid choice"),
-    (["--speed", AUTO_SPEED], "--speed auto"),
     (["--speed", "-1"], "--speed"),
     (["--max-rms", "-0.5"], "--max-rms"),
     (["--max-p99", "nan"], "--max-p99"),
@@ -106,3 +115,30 @@ def test_a_scheduler_that_does_not_answer_is_bad_usage(short_logs):
     with dask.config.set({"distributed.comm.timeouts.connect": "1s"}):
         code, _, err = run_cli(["validate", "--dry-run", "--scheduler", "tcp://127.0.0.1:9", short_logs[0]])
     assert code == 2 and "cannot connect to a Dask scheduler" in err and "tcp://127.0.0.1:9" in err, err
+
+
+def test_speed_auto_plays_each_case_at_its_max_exact_speed_as_replay_does(tmp_path):
+    # a 5 s heading swing at ~600 deg/s (beyond the attitude rig's 250 deg/s) and a log rolled
+    # 70 deg (past the camera gimbal's 45 deg stop at any speed) on the camera gimbal
+    t = np.arange(0.0, 5.0, 0.005)
+    env = np.sin(np.pi * t / 5.0) ** 2
+    swing = _csv(tmp_path / "swing.csv", t, np.stack((60.0 * env * np.sin(2 * np.pi * 1.6 * t), 10 * env, 0 * t), 1))
+    rolled = _csv(tmp_path / "rolled.csv", t, np.stack((10 * t, 0 * t, np.full_like(t, 70.0)), 1))
+    code, out, err = run_cli(["--config", ATTITUDE, "--json", "replay", swing, "--dry-run", "--speed", AUTO_SPEED])
+    assert code == 0, err
+    alone = last_json(out)
+    code, out, err = run_cli(["validate", "--dry-run", "--jobs", "1", "--config", ATTITUDE, "--speed", AUTO_SPEED,
+                              "--json", swing])
+    assert code == 0, err
+    got = last_json(out)["results"][0]
+    assert got["status"] == "pass", got
+    assert 0.1 < got["figures"]["max_exact_speed"] < 1.0
+    assert got["figures"]["max_exact_speed"] == pytest.approx(alone["max_exact_speed"])
+    assert got["figures"]["speed"] == pytest.approx(alone["speed"]) and got["figures"]["max_error_deg"] <= 0.05
+    # a case no speed follows exactly is that case's one-line error, the others still run
+    code, out, err = run_cli(["validate", "--dry-run", "--jobs", "1", "--config", CAMERA, "--speed", AUTO_SPEED,
+                              "--json", rolled, swing])
+    res = {Path(r["log_path"]).name: r for r in last_json(out)["results"]}
+    assert res["rolled.csv"]["status"] == "error" and "--speed auto" in res["rolled.csv"]["error"]
+    assert "\n" not in res["rolled.csv"]["error"]
+    assert res["swing.csv"]["status"] in ("pass", "fail") and res["swing.csv"]["figures"]["max_exact_speed"] > 0
