@@ -4,8 +4,10 @@ whole-turn offset of every joint. Costs are squared attitude error times duratio
 whose joints leave their stops costs the miss (the attitude error of clamping it, an upper bound),
 a change of state (an unwind or a branch switch) costs the error while it is made, except for the
 part that fits inside a gap, and a joint that can turn a whole turn pays to stay at or near its
-stop, so a limited joint unwinds early and where cheapest instead of resting on its stop. A joint whose range spans many turns never unwinds: it has
-one whole-turn offset for the whole log."""
+stop, so it unwinds early and where cheapest instead of resting on its stop. A joint whose range
+spans many turns never unwinds: it has one whole-turn offset for the whole log. A joint with less
+than a turn of range (a camera gimbal's roll and tilt) has one value per attitude and branch: its
+angle taken modulo a turn into its range, or nearest to it (its miss is that wrapped distance)."""
 from __future__ import annotations
 
 import numpy as np
@@ -72,7 +74,9 @@ def choose_states(limits, rate_hz: float, fam, valid, piece, start_theta=None):
     for b in range(2):
         for j in range(3):
             k0 = int(round((anchor[j] - first[b, j]) / TWO_PI))
-            if span[j] > MULTI_TURN_SPAN_RAD:
+            if span[j] > MULTI_TURN_SPAN_RAD or span[j] < TWO_PI:
+                # a multi-turn joint never unwinds; a joint with less than a turn of range has one
+                # value per attitude inside it whatever the tracked path's turn (see `wrapped`)
                 ks[b, j] = [k0]
                 continue
             k_lo = int(np.ceil((lo[j] - bmax[:, b, j].max()) / TWO_PI))
@@ -84,13 +88,20 @@ def choose_states(limits, rate_hz: float, fam, valid, piece, start_theta=None):
     states = [(b, k1, k2, k3) for b in range(2) for k1 in ks[b, 0] for k2 in ks[b, 1] for k3 in ks[b, 2]]
     st = np.array(states)
     S = len(states)
-    # Block penalties (B, S) [rad^2 s].
+    # Block penalties (B, S) [rad^2 s]. A joint with less than a turn of range misses by the
+    # distance of its angle, taken modulo a turn, to its range (per sample, the block's worst).
+    wrapped = {}
+    for j in np.flatnonzero(span < TWO_PI):
+        for b in range(2):
+            d = (fam[idx, b, j] - lo[j]) % TWO_PI
+            per = np.where(d <= span[j], 0.0, np.minimum(d - span[j], TWO_PI - d))
+            wrapped[b, j] = np.maximum.reduceat(per, np.searchsorted(idx, np.array([x[0] for x in blocks])))
     pen = np.zeros((B, S))
     for si, (b, *k) in enumerate(states):
         for j in range(3):
             mn = bmin[:, b, j] + TWO_PI * k[j]
             mx = bmax[:, b, j] + TWO_PI * k[j]
-            miss = np.maximum(np.maximum(lo[j] - mn, mx - hi[j]), 0.0)
+            miss = wrapped[b, j] if (b, j) in wrapped else np.maximum(np.maximum(lo[j] - mn, mx - hi[j]), 0.0)
             turns = span[j] >= TWO_PI
             pen[:, si] += (STOP_WEIGHT if turns else 1.0) * miss * miss * dur
             if turns and span[j] <= MULTI_TURN_SPAN_RAD:
@@ -109,7 +120,7 @@ def choose_states(limits, rate_hz: float, fam, valid, piece, start_theta=None):
         states = [x for x, k_ in zip(states, keep) if k_]
         st, pen, lead, S = st[keep], pen[:, keep], lead[keep], int(keep.sum())
     # Transition costs (S, S): the error while moving from one state to the other.
-    turns = TWO_PI * (st[None, :, 1:] - st[:, None, 1:])
+    turns = TWO_PI * (st[None, :, 1:] - st[:, None, 1:]) * (span >= TWO_PI)  # limited joints: no turns
     branch_change = (st[:, None, 0] != st[None, :, 0])[..., None] * np.pi
     move = _move_time(turns + branch_change, limits)
     trans = np.where(move > 0, SWITCH_COST + MOVE_ERROR_RAD2 * move, 0.0)
@@ -142,6 +153,16 @@ def choose_states(limits, rate_hz: float, fam, valid, piece, start_theta=None):
         offset[s0:s1] = TWO_PI * np.array(k)
         if i > 0 and path[i] != path[i - 1]:
             pb, *pk = states[path[i - 1]]
-            changes.append((s0, b != pb, [k[j] - pk[j] for j in range(3)]))
+            # a joint with less than a turn of range never turns a whole turn (its turn is per sample, below)
+            dk = [k[j] - pk[j] if span[j] >= TWO_PI else 0 for j in range(3)]
+            if b != pb or any(dk):
+                changes.append((s0, b != pb, dk))
+    # A joint with less than a turn of range takes, sample by sample, the turn that puts the chosen
+    # branch's angle inside its range, or nearest to it modulo a turn (what `wrapped` charged).
+    for j in np.flatnonzero(span < TWO_PI):
+        a = fam[idx, branch[idx], j]
+        d = (a - lo[j]) % TWO_PI
+        value = np.where(d <= span[j], lo[j] + d, np.where(d - span[j] < TWO_PI - d, lo[j] + d, lo[j] + d - TWO_PI))
+        offset[idx, j] = value - a
     # gap samples carry the state after the gap (their reference is a bridge)
     return branch, offset, changes

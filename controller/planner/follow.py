@@ -26,7 +26,7 @@ import numpy as np
 from controller.planner.branches import MULTI_TURN_SPAN_RAD, choose_states
 from controller.planner.departures import announce_departures
 from controller.planner.exact_speed import max_exact_speed
-from controller.planner.feasibility import CODE_NAMES, inner_limits, piece_codes
+from controller.planner.feasibility import CODE_NAMES, POSITION, inner_limits, piece_codes
 from controller.planner.joint_trajectory import JointTrajectory, measure
 from controller.planner.projection import project_into_limits
 from controller.planner.reference import grid_reference, reference_rates
@@ -37,6 +37,8 @@ from controller.planner.transitions import ruckig_between
 from controller.trajectory import validate_timed_quats
 
 __all__ = ["follow", "joint_reference", "attitude_score", "chord_angle"]
+
+STOP_TOL_RAD = 1e-6  # a projected joint this close to a limit is held at that stop
 
 
 def joint_reference(planner, times, quats, start_theta=None):
@@ -167,8 +169,11 @@ def follow(planner, times, quats, start_theta=None, max_speed: float = 1.0):
     plan_err = float(err_log[in_log].max()) if in_log.any() else 0.0
     speed = max_exact_speed(planner, ref, th, thd, thdd, code, lock, projected, multi_turn, max_speed, plan_err)
     notes.append(f"max exact speed {speed.speed:.3f} ({speed.reason})")
+    # where the log is out of reach the cause is the stop the projection holds a joint at
+    at_stop = projected[:, None] & ((th <= limits.low + STOP_TOL_RAD) | (th >= limits.high - STOP_TOL_RAD))
+    dep_code = np.where(at_stop, np.int8(POSITION), code).astype(code.dtype)
     departures = announce_departures(
-        t_out, err, np.concatenate((np.zeros((n_lead, 3), dtype=np.int8), code)), gimbal.names,
+        t_out, err, np.concatenate((np.zeros((n_lead, 3), dtype=code.dtype), dep_code)), gimbal.names,
         bridges=[(n_lead + g.before + 1, n_lead + g.after) for g in ref.gaps], limits=planner.limits,
         changes=[(n_lead + k, dk, branch_changed) for k, branch_changed, dk in changes])
     usage = measure(traj, planner.limits, rate_hz=None)
