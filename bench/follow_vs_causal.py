@@ -6,6 +6,9 @@ rigs: RMS, p99 and max orientation error against the log's own clock on the cont
 gaps left out), of the plan and of the baseline, and the ratios plan / baseline.
 Goal (issue 12): RMS and p99 ratios at most 0.7 on every log, never above 1.0. Errors below
 FLOOR_DEG count as FLOOR_DEG in the ratios (both followers are then exact for every purpose).
+Where the log leaves the rig's reach (a camera gimbal's roll stop) no follower can do better than
+the nearest reachable attitude: the line also gives that reach floor's RMS and the RMS ratio of the
+error above it ("excess"), which says how much of the difference is the follower's.
 
 Run: .venv/bin/python bench/follow_vs_causal.py [--no-shared] [--no-generated] [--duration S]
 """
@@ -25,6 +28,10 @@ from causal_follower import causal_follow, clock_error  # noqa: E402
 from controller.config import load_rig  # noqa: E402
 from controller.logs import read_attitude_log  # noqa: E402
 from controller.planner import Planner  # noqa: E402
+from controller.planner.feasibility import inner_limits  # noqa: E402
+from controller.planner.projection import project_into_limits  # noqa: E402
+from controller.rotation import angle_between  # noqa: E402
+from controller.stream import LogTarget  # noqa: E402
 from sim.sensor_logs import KINDS, sensor_log  # noqa: E402
 
 SHARED = ROOT.parent / "shared" / "data" / "logs"
@@ -49,10 +56,16 @@ def compare(rig, name, times, quats):
     e_base, _ = clock_error(rig.gimbal, t, base, times, quats, rig.gap_threshold_s)
     p, b = stats(e_plan[~gap]), stats(e_base[~gap])
     ratio = [max(x, FLOOR_DEG) / max(y, FLOOR_DEG) for x, y in zip(p, b)]
+    target = LogTarget(times - times[0], quats)(t)
+    reach = project_into_limits(rig.gimbal, target, np.zeros((t.shape[0], 3)), inner_limits(rig.limits))
+    floor = np.degrees(angle_between(rig.gimbal.forward(reach), target))[~gap]
+    f_rms = stats(floor)[0]
+    excess = [stats(np.maximum(e[~gap] - floor, 0.0))[0] for e in (e_plan, e_base)]
+    excess_ratio = max(excess[0], FLOOR_DEG) / max(excess[1], FLOOR_DEG)
     late = traj.duration - t[-1]
     print(f"{rig.name:14s} {name:34s} plan rms {p[0]:8.3f} p99 {p[1]:8.3f} max {p[2]:8.3f} | "
           f"causal rms {b[0]:8.3f} p99 {b[1]:8.3f} max {b[2]:8.3f} | ratio rms {ratio[0]:5.2f} p99 {ratio[1]:5.2f} "
-          f"max {ratio[2]:5.2f} | max exact speed {report.max_exact_speed:5.3f} | end {late:+.2f} s", flush=True)
+          f"max {ratio[2]:5.2f} | reach floor rms {f_rms:7.3f}, excess ratio {excess_ratio:5.2f} | max exact speed {report.max_exact_speed:5.3f} | end {late:+.2f} s", flush=True)
     return ratio[0], ratio[1]
 
 
