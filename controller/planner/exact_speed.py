@@ -38,6 +38,7 @@ BISECTION_STEPS = 9  # geometric bisection steps per stretch
 PAD = 2 * RADII[-1] + 8  # [samples] of reference each side of a stretch its repair may use
 VERIFY_STEPS = 8  # times the found speed may be backed off when a binding stretch misses as played
 VERIFY_BACKOFF = 0.97
+PLANNABLE_STEP = 1.5  # factor by which the slowest speed tried rises while ruckig cannot plan it
 VERIFY_STRETCHES = 6  # the most binding stretches near the found speed are checked as played
 
 
@@ -114,9 +115,18 @@ class _Stretch:
                 return max(0, s - PAD), min(K, e + PAD)
         return max(0, k - PAD), min(K, k + PAD + 1)
 
-    def error(self, k: int, speed: float) -> float:
-        """Max attitude error [deg] outside gaps of the plan over the region of k at `speed`."""
-        a, b = self.region(k, speed)
+    def gap_region(self, before: int, after: int, speed: float):
+        """[a, b) slice holding the gap between samples `before` and `after` whole (its bridge and
+        what it joins), padded, with the stretches binding below `speed` on either side."""
+        K = self.th.shape[0]
+        a0, _ = self.region(before, speed)
+        _, b0 = self.region(after, speed)
+        return max(0, min(a0, before - PAD)), min(K, max(b0, after + PAD + 1))
+
+    def error(self, k: int, speed: float, span=None) -> float:
+        """Max attitude error [deg] outside gaps of the plan over the region of k at `speed` (or
+        over the slice `span` (a, b))."""
+        a, b = self.region(k, speed) if span is None else span
         lim = _scaled(inner_limits(self.planner.limits), speed)
         sl = slice(a, b)
         piece = self.ref.piece[sl]
@@ -165,6 +175,16 @@ class _Stretch:
         return float(np.degrees(angle_between(gimbal.forward(out.p), q_ref)).max())
 
 
+def _plannable(error, lo: float, hi: float) -> float:
+    """The lowest speed from `lo` up (by factors of PLANNABLE_STEP, below `hi`) at which `error(speed)`
+    is finite: at very slow speeds the scaled limits grow so wide that ruckig cannot plan with them
+    (error inf), which says nothing about whether the stretch fits."""
+    s = lo
+    while not np.isfinite(error(s)) and s * PLANNABLE_STEP < hi:
+        s *= PLANNABLE_STEP
+    return s
+
+
 def max_exact_speed(planner, ref, th, thd, thdd, code, lock, projected, multi_turn, cap: float = 1.0,
                     plan_error_deg: float | None = None) -> ExactSpeed:
     """The largest playback speed in [0, cap] (relative to the log's times) at which the plan of the
@@ -187,14 +207,18 @@ def max_exact_speed(planner, ref, th, thd, thdd, code, lock, projected, multi_tu
     gap_speed = []
     for g in ref.gaps:  # a gap's bridge binds where it no longer fits the gap's time
         k = g.before
+
+        def gap_error(speed):  # the whole gap in the slice, however long it is
+            return stretch.error(k, speed, stretch.gap_region(g.before, g.after, speed))
         lo_s, hi_s = MIN_SPEED, cap
-        if stretch.error(k, hi_s) <= tol:
+        if gap_error(hi_s) <= tol:
             continue
-        if stretch.error(k, lo_s) > tol:
+        lo_s = _plannable(gap_error, lo_s, hi_s)
+        if gap_error(lo_s) > tol:
             return ExactSpeed(0.0, f"the gap at log time {g.t_start:.3f} s cannot be bridged within the tolerance")
         for _ in range(BISECTION_STEPS):
             mid = np.sqrt(lo_s * hi_s)
-            lo_s, hi_s = (mid, hi_s) if stretch.error(k, mid) <= tol else (lo_s, mid)
+            lo_s, hi_s = (mid, hi_s) if gap_error(mid) <= tol else (lo_s, mid)
         gap_speed.append((lo_s, k, f"the bridge over the gap at log time {g.t_start:.3f} s"))
     best, reason = cap, "nothing binds up to the cap"
     if cap <= 1.0 and plan_error_deg is not None and plan_error_deg <= tol and not gap_speed:
@@ -216,6 +240,7 @@ def max_exact_speed(planner, ref, th, thd, thdd, code, lock, projected, multi_tu
         # the cap without re-planning a stretch that long
         known_miss = best == cap == 1.0 and plan_error_deg is not None and plan_error_deg > tol and b - a > 4 * PAD
         if known_miss or stretch.error(k, best) > tol:
+            lo_s = _plannable(lambda sp: stretch.error(k, sp), lo_s, best)
             if stretch.error(k, lo_s) > tol:
                 j = int(np.argmin(sk[k]))
                 kind = "a jump it cannot make (an unwind or the lock)" if sk[k, j] == 0 else "its rate limits"

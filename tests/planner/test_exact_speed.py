@@ -104,3 +104,22 @@ def test_the_search_is_capped_and_scales_with_the_clock(rigs):
     assert slow.max_exact_speed == pytest.approx(2.0 * report.max_exact_speed, rel=0.05)
     with pytest.raises(ValueError, match="max_speed"):
         planner.follow(t, q, max_speed=0.0)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_a_log_with_capture_gaps_has_a_max_exact_speed_gaps_aside(rigs, seed):
+    # a hand-held log with motion-capture gaps: slowed down, each bridge fits its gap (which lasts
+    # longer), so some speed follows every sample within the tolerance; the gaps do not make it 0
+    from sim.sensor_logs import sensor_log
+    rig, planner = rigs["attitude_rig"]
+    log = sensor_log("winding_gaps", seed, duration_s=15.0)
+    assert any(b - a > rig.gap_threshold_s for a, b in log.gaps)
+    err_1, report = _max_error(rig, planner, log.t, log.q, 1.0)
+    speed = report.max_exact_speed
+    assert 0.01 < speed < 1.0 and err_1 > TOL_DEG, (speed, report.notes[-1])
+    assert _max_error(rig, planner, log.t, log.q, speed)[0] <= TOL_DEG
+    # a bridge's error is not monotone in the speed (how its ruckig segments meet the far side
+    # changes with the gap's length), so just above the speed found it can fit again: at 1.5 times
+    # it no longer does
+    if 1.5 * speed <= 1.0:
+        assert _max_error(rig, planner, log.t, log.q, 1.5 * speed)[0] > TOL_DEG
