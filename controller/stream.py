@@ -297,8 +297,8 @@ class Streamer:
             else:
                 target[mine] = self.gimbal.forward(want[mine])
             label[mine] = seg.label(local) if callable(seg.label) else seg.label
-            if seg.departure is not None:
-                departure[mine] = seg.departure(local)
+            if seg.departure is not None:  # settling after the end: the plan holds its last state, and its departure
+                departure[mine] = seg.departure(np.minimum(local, hi - lo))
         self._t_tick, self._want, self._want_dot, self._target, self._label = t_tick, want, want_dot, target, label
         self._departure = departure
         self._goal = self._with_feedforward(ahead, ahead_dot)

@@ -110,3 +110,6 @@ def test_replaying_a_sideways_log_on_the_simulated_camera_gimbal_stays_inside_th
     assert s["exit_reason"] == "done" and s["limit_violations"] == 0 and s["stopped_within_limits"]
     assert s["max_exact_speed"] == 0.0 and s["rms_error_deg"] > 40.0  # reported, not hidden
     assert [d["cause"] for d in s["departures"]] == ["stop"]
+    # the whole replay, settling after the end included, is that announced departure: nothing is
+    # counted as following error where the plan said the rig cannot follow
+    assert s["following_rms_error_deg"] is None
