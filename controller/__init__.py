@@ -8,7 +8,7 @@ The main public names are importable from here and load their modules on first u
 """
 
 __all__ = ["Gimbal", "load_rig", "RigConfig", "Planner", "Limits", "JointTrajectory", "PlanReport", "Rig",
-           "DynamixelBus", "read_attitude_log", "AttitudeLog", "Streamer"]
+           "DynamixelBus", "read_attitude_log", "AttitudeLog", "Streamer", "RigController"]
 
 # name -> module that defines it
 _LAZY = {
@@ -24,6 +24,7 @@ _LAZY = {
     "read_attitude_log": "controller.logs",
     "AttitudeLog": "controller.logs",
     "Streamer": "controller.stream",
+    "RigController": "controller.live",
 }
 
 

@@ -109,6 +109,10 @@ class RigConfig:
     joints: tuple[JointConfig, ...]
     gimbal: Gimbal
     limits: Limits
+    # live control (controller.live): a rate target expires this long after its last refresh [s]
+    command_timeout_s: float = 0.5
+    # joint angles (3,) [rad] where `retract` parks the payload before torque off; None = where it stops
+    retract_pose: np.ndarray | None = None
 
     def with_port(self, port: str) -> "RigConfig":
         """The same rig on another port (the CLI's --port)."""
@@ -250,6 +254,9 @@ def rig_from_dict(data: dict, path) -> RigConfig:
     margin_deg = ctl.get("singularity_margin_deg", float, 10.0, check=lambda v: None if 0 <= v < 45 else f"must be in [0, 45) degrees, got {v}")
     torque_off = ctl.get("torque_off_on_stop", bool, False)
     gap_s = ctl.get("gap_threshold_s", float, 0.5, check=_positive)
+    command_timeout_s = ctl.get("command_timeout_s", float, 0.5,
+                                check=lambda v: None if 0 < v <= 60 else f"must be in (0, 60] s, got {v}")
+    retract_deg = ctl.vector("retract_pose_deg", 3, None)
     ctl.finish()
 
     pay = top.table_of("payload", required=False)
@@ -276,6 +283,15 @@ def rig_from_dict(data: dict, path) -> RigConfig:
             if v in values[:i]:
                 raise ConfigError(f"{source}: joints[{i}].{key}: {v!r} is already used by joints[{values.index(v)}]")
 
+    retract_pose = None
+    if retract_deg is not None:
+        for j, (joint, value) in enumerate(zip(joints, retract_deg)):
+            low, high = np.degrees(joint.limits)
+            if not low <= value <= high:
+                raise ctl.error("retract_pose_deg", f"joint {joint.name!r} at {value:g} deg is outside its limits "
+                                                    f"[{low:g}, {high:g}] deg")
+        retract_pose = np.radians(retract_deg)
+
     try:
         gimbal = Gimbal(np.stack([j.axis for j in joints]), mount=mount, names=[j.name for j in joints])
     except GimbalError as exc:
@@ -300,6 +316,8 @@ def rig_from_dict(data: dict, path) -> RigConfig:
         joints=joints,
         gimbal=gimbal,
         limits=limits,
+        command_timeout_s=command_timeout_s,
+        retract_pose=retract_pose,
     )
 
 

@@ -23,7 +23,7 @@ import sys
 import traceback
 from pathlib import Path
 
-from controller.cli import bus, motion, replay, simulate, validate
+from controller.cli import bus, live, motion, replay, simulate, validate
 from controller.cli.inputs import resolve_config
 from controller.cli.output import EXIT_BAD_INPUT, EXIT_FAULT, EXIT_INTERRUPTED, EXIT_OK, PROG, BadInput, Fault, Output
 from controller.config import ConfigError, load_rig
@@ -38,7 +38,7 @@ DEFAULT_CONFIG = "config/camera_gimbal.toml"
 # Set to show the Python traceback of an internal error instead of its one-line summary.
 DEBUG_ENV = "GIMBAL_DEBUG"
 # Each group module adds its commands with register(subparsers, parents).
-COMMAND_GROUPS = (motion, replay, bus, simulate, validate)
+COMMAND_GROUPS = (motion, replay, bus, simulate, validate, live)
 
 
 class _Parser(argparse.ArgumentParser):

@@ -1,0 +1,475 @@
+"""The live control loop: the one thread that owns the bus, ticking at the control rate, planning
+each new target from the commanded joint state, sending goals, reading feedback, recording and
+publishing the rig's Status, and stopping safely on a fault or on close.
+
+Timing follows controller.stream: tick k belongs to the slot t0 + k / rate_hz on the controller's
+clock (never t_prev + period); a tick whose whole slot passed is skipped, not sent in a burst. The
+goal of tick k is the plan at t_k + lead (half a period: it is held until the next tick) plus the
+servos' velocity lead, and the commanded state of tick k is the plan at t_k; a new plan starts at
+a slot from the commanded state there (position, velocity, acceleration), so motion stays
+continuous whatever arrives. On the wall clock a target that arrives between ticks is planned at
+once for the next slot, so the next goal already reflects it. On the virtual clock the loop runs
+only the ticks it is granted (:meth:`LiveLoop.advance`), so a script's targets land on the same
+ticks every run (deterministic figures).
+
+Targets come through a :class:`TargetSlot`: the latest one wins (a slot, never a queue).
+"""
+from __future__ import annotations
+
+import math
+import threading
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from controller.dynamixel import BusError
+from controller.live.online_standin import JointState
+from controller.live.status import Status
+from controller.planner.joint_trajectory import JointTrajectory
+from controller.planner.transitions import ruckig_between
+from controller.rotation import angle_between, quat_apply
+from controller.stream import LATE_FRACTION, STOP_MAX_BUS_FAILURES, exit_reason_of, stop_ramp
+
+__all__ = ["LiveLoop", "TargetSlot", "Target", "JointPlan", "TARGET_KINDS", "SETTLE_TOLERANCE_DEG",
+           "SETTLE_SPEED_DPS", "AT_LIMIT_TOLERANCE_RAD", "RETRACT_SETTLE_S"]
+
+TARGET_KINDS = ("hold", "rate", "home", "retract", "stop")
+SETTLE_TOLERANCE_DEG = 0.5       # a hold target is reached when the measured attitude is this close
+SETTLE_SPEED_DPS = 2.0           # ... and no joint turns faster than this [deg/s]
+AT_LIMIT_TOLERANCE_RAD = math.radians(0.5)   # a joint this close to a stop is "at the limit"
+RETRACT_SETTLE_S = 0.3           # retract waits this long at its pose before torque off [s]
+PLAN_RATE_HZ = 1000.0            # joint moves (home, retract) are stored at 1 kHz
+SAME_TARGET_RAD = 1e-9           # a repeated target this close to the held one is a refresh, not a move
+
+
+@dataclass(frozen=True)
+class Target:
+    """One target in the slot: kind (TARGET_KINDS); q (4,) for "hold"; omega (3,) rad/s base frame
+    (the rate of "rate", the arrival rate of "hold"); seq (1, 2, ...); received_ns (monotonic ns
+    of its arrival, for latency figures); received_t (controller clock s, for rate expiry)."""
+
+    kind: str
+    q: np.ndarray | None
+    omega: np.ndarray | None
+    seq: int
+    received_ns: int
+    received_t: float
+
+
+class TargetSlot:
+    """The latest target: ``put`` replaces it (and wakes the loop), ``newer(seq)`` returns it if it
+    is newer than ``seq``. Thread-safe; never grows."""
+
+    def __init__(self, clock):
+        self._clock = clock
+        self._lock = threading.Lock()
+        self._target: Target | None = None
+        self._seq = 0
+        self.wake = threading.Event()
+
+    def put(self, kind: str, q=None, omega=None, received_ns: int | None = None) -> int:
+        if kind not in TARGET_KINDS:
+            raise ValueError(f"target kind must be one of {TARGET_KINDS}, got {kind!r}")
+        ns = time.monotonic_ns() if received_ns is None else int(received_ns)
+        with self._lock:
+            self._seq += 1
+            self._target = Target(kind, q, omega, self._seq, ns, self._clock.now())
+            seq = self._seq
+        self.wake.set()
+        return seq
+
+    def newer(self, seq: int) -> Target | None:
+        with self._lock:
+            t = self._target
+        return t if t is not None and t.seq > seq else None
+
+
+class JointPlan:
+    """A joint trajectory as a plan (the interface of the online planner's plans): joint moves home
+    or to the retract pose. ``target_q`` is the orientation at its end."""
+
+    def __init__(self, traj: JointTrajectory, target_q, notes=()):
+        self.traj = traj
+        self.duration = traj.duration
+        self.end_theta = traj.theta[-1].copy()
+        self.target_q = target_q
+        self.clamped = False
+        self.notes = list(notes)
+
+    def sample(self, t):
+        return self.traj.sample(t)
+
+
+def joint_plan(limits, gimbal, state: JointState, end_theta) -> JointPlan:
+    """Jerk-limited time-optimal joint move from `state` to rest at end_theta (3,) rad."""
+    z = np.zeros(3)
+    end = np.clip(np.asarray(end_theta, dtype=float), limits.low, limits.high)
+    if np.allclose(state.theta, end, atol=1e-12) and not np.any(state.theta_dot) and not np.any(state.theta_ddot):
+        t, th, thd, thdd = np.array([0.0, 1.0 / PLAN_RATE_HZ]), np.stack((end, end)), np.zeros((2, 3)), np.zeros((2, 3))
+    else:
+        t, th, thd, thdd = ruckig_between(limits, state.theta, state.theta_dot, state.theta_ddot, end, z, z, PLAN_RATE_HZ)
+        th[0], th[-1] = state.theta, end
+    return JointPlan(JointTrajectory(t, th, thd, thdd), gimbal.forward(end))
+
+
+class LiveLoop:
+    """The tick loop of a RigController (see the module docstring). Built by RigController, which
+    starts :meth:`run` on its own thread; everything here runs on that thread except
+    :meth:`advance`, :meth:`request_close` and :meth:`wait_ticks`, which other threads call."""
+
+    def __init__(self, rig, cfg, clock, online, slot: TargetSlot, hub, *, virtual: bool, recorder=None,
+                 on_plan=None, counters=None, start_theta=None):
+        self.rig, self.cfg, self.clock, self.online, self.slot, self.hub = rig, cfg, clock, online, slot, hub
+        self.gimbal, self.limits = cfg.gimbal, cfg.limits
+        self.rate_hz = float(cfg.rate_hz)
+        self.period = 1.0 / self.rate_hz
+        self.lead_s = 0.5 * self.period
+        self.feedforward_s = np.asarray(getattr(rig, "velocity_lead_s", np.zeros(3)), dtype=float)
+        self.boresight = cfg.boresight
+        self.virtual = virtual
+        self.recorder = recorder
+        self.on_plan = on_plan
+        self.counters = counters
+        self.fault: str | None = None
+        self.fault_kind = ""
+        self.finished = threading.Event()
+        self.k = 0
+        self.ticks = self.late_ticks = self.skipped_ticks = 0
+        self._gate = threading.Condition()
+        self._allowed_k = 0 if virtual else math.inf
+        self._closing = False
+        theta0 = np.clip(np.asarray(start_theta, dtype=float), self.limits.low, self.limits.high)
+        self._t0 = clock.now()
+        self.mode = "hold"
+        self.requested = None
+        self._hold_omega = None
+        self.rate = None
+        self._rate_t = 0.0
+        self.notes: tuple[str, ...] = ()
+        self.torque_on = True
+        self._retract_end: float | None = None
+        self._seen_seq = 0
+        self._pending: tuple[int, int] | None = None     # (seq, received_ns) not yet in a goal
+        self.target_seq = 0
+        self.target_latency_s = math.nan
+        self._set_plan(joint_plan(self.limits, self.gimbal, JointState(theta0, np.zeros(3), np.zeros(3)), theta0), self._t0)
+        self.last_status: Status | None = None
+
+    # ---- other threads -----------------------------------------------------------------------
+    def advance(self, ticks: int) -> None:
+        """Virtual clock: let the loop run `ticks` more ticks and wait until it has."""
+        with self._gate:
+            self._allowed_k = max(self._allowed_k, self.k) + int(ticks)
+            target = self._allowed_k
+            self._gate.notify_all()
+            while self.k < target and not self.finished.is_set():
+                self._gate.wait(0.5)
+
+    def request_close(self) -> None:
+        with self._gate:
+            self._closing = True
+            self._allowed_k = math.inf
+            self._gate.notify_all()
+        self.slot.wake.set()
+
+    # ---- the thread ----------------------------------------------------------------------------
+    def run(self) -> None:
+        """Tick until closed or a fault; then stop safely. Never raises."""
+        try:
+            self._loop()
+        except Exception as exc:          # a defect must still stop the rig safely, in one line
+            try:
+                self._fault(f"internal error in the control loop: {type(exc).__name__}: {exc}", self.k, "internal")
+            except Exception:
+                self.fault = self.fault or f"internal error in the control loop: {type(exc).__name__}: {exc}"
+        finally:
+            if self.recorder is not None:
+                self.recorder.close()
+            self.finished.set()
+            with self._gate:
+                self._gate.notify_all()
+
+    def _loop(self) -> None:
+        t0 = self._t0
+        while True:
+            with self._gate:
+                while self.k >= self._allowed_k and not self._closing:
+                    self._gate.wait()
+                closing = self._closing
+            if closing:
+                self._stop_and_hold(self.k, "stopped")
+                return
+            slot_t = t0 + self.k * self.period
+            self._wait_for(slot_t)
+            behind = self.clock.now() - slot_t
+            if behind >= self.period and not self.virtual:
+                skip = int(math.floor(behind / self.period))
+                self.skipped_ticks += skip
+                self.k += skip
+                slot_t = t0 + self.k * self.period
+                behind -= skip * self.period
+            late = behind > LATE_FRACTION * self.period
+            if not self._tick(slot_t, late):
+                return
+            with self._gate:
+                self.k += 1
+                self._gate.notify_all()
+
+    def _wait_for(self, slot_t: float) -> None:
+        """Until the slot; on the wall clock, plan any target that arrives meanwhile for this slot."""
+        if self.virtual:
+            self.clock.sleep_until(slot_t)
+            return
+        while True:
+            if self.slot.newer(self._seen_seq) is not None:
+                self._adopt(slot_t)
+            remaining = slot_t - self.clock.now()
+            if remaining <= 0.0:
+                return
+            if remaining > 0.002:
+                self.slot.wake.wait(remaining - 0.001)
+                self.slot.wake.clear()
+
+    # ---- one tick ------------------------------------------------------------------------------
+    def _tick(self, ts: float, late: bool) -> bool:
+        """One slot: adopt, sample, write, read, record, publish. False after a fault."""
+        self._adopt(ts)
+        state = self._state(ts)
+        if self.mode == "rate" and self.plan_t0 != ts:      # (not just planned for this slot)
+            state = self._follow_rate(ts, state)
+        if self._retract_end is not None and self.torque_on and ts >= self._retract_end:
+            if not self._torque_off():
+                return False
+        if self.torque_on:
+            goal = self._goal(ts)
+            try:
+                self.rig.move(goal)
+            except BusError as exc:
+                self._fault(str(exc), self.k, exit_reason_of(exc))
+                return False
+            if self._pending is not None:
+                seq, ns = self._pending
+                self.target_seq, self.target_latency_s = max(self.target_seq, seq), (time.monotonic_ns() - ns) * 1e-9
+                self._pending = None
+        try:
+            fb = self.rig.read()
+        except BusError as exc:
+            self._fault(str(exc), self.k, exit_reason_of(exc))
+            return False
+        self.ticks += 1
+        self.late_ticks += int(late)
+        self._report(ts, self.mode, state.theta, fb, late)
+        return True
+
+    def _state(self, ts: float) -> JointState:
+        th, thd, thdd = self.plan.sample(ts - self.plan_t0)
+        return JointState(np.asarray(th, dtype=float), np.asarray(thd, dtype=float), np.asarray(thdd, dtype=float))
+
+    def _goal(self, ts: float) -> np.ndarray:
+        th, thd, _ = self.plan.sample(ts + self.lead_s - self.plan_t0)
+        return np.clip(th + self.feedforward_s * thd, self.limits.low, self.limits.high)
+
+    def _set_plan(self, plan, ts: float) -> None:
+        self.plan, self.plan_t0 = plan, ts
+        if self.on_plan is not None:
+            self.on_plan(ts - self._t0, plan)
+
+    # ---- targets -------------------------------------------------------------------------------
+    def _adopt(self, ts: float) -> None:
+        """Take the slot's target if it is new, and plan it from the commanded state at ts."""
+        target = self.slot.newer(self._seen_seq)
+        if target is None:
+            return
+        self._seen_seq = target.seq
+        if target.kind == "rate":
+            self._rate_t = target.received_t
+        if self._is_refresh(target) or (not self.torque_on and target.kind in ("retract", "stop")):
+            if self._pending is not None:   # in force already (or limp: nothing to stop)
+                self._pending = (target.seq, self._pending[1])
+            else:
+                self.target_seq = target.seq
+            return
+        if not self.torque_on and not self._torque_back_on(ts):
+            return
+        state = self._state(ts)
+        notes: list[str] = []
+        try:
+            if target.kind == "hold":
+                plan = self.online.to_orientation(state, target.q, omega=target.omega)
+            elif target.kind == "rate":
+                plan = self.online.to_rate(state, target.omega)
+            elif target.kind == "home":
+                plan = joint_plan(self.limits, self.gimbal, state, np.zeros(3))
+            elif target.kind == "retract" and self.cfg.retract_pose is not None:
+                plan = joint_plan(self.limits, self.gimbal, state, self.cfg.retract_pose)
+            else:                          # stop, or retract where it stops
+                plan = self.online.to_rate(state, np.zeros(3))
+        except Exception as exc:           # keep the current plan: a bad plan must never move the rig
+            self._count("plan_errors")
+            self.target_seq = target.seq
+            self.notes = (f"{target.kind}: could not plan ({type(exc).__name__}: {exc}); holding the previous plan",)
+            return
+        self.mode = {"hold": "hold", "rate": "rate", "home": "home", "retract": "retract", "stop": "stopped"}[target.kind]
+        self.requested = target.q if target.kind == "hold" else None
+        self._hold_omega = target.omega if target.kind == "hold" else None
+        self.rate = target.omega if target.kind == "rate" else None
+        self._retract_end = ts + plan.duration + RETRACT_SETTLE_S if target.kind == "retract" else None
+        notes += list(plan.notes)
+        self.notes = tuple(notes)
+        self._set_plan(plan, ts)
+        self._pending = (target.seq, target.received_ns)
+
+    def _is_refresh(self, target: Target) -> bool:
+        """A repeat of the target in force (managers resend theirs at 5-50 Hz): not a new move."""
+        if target.kind == "hold" and self.mode == "hold" and self.requested is not None:
+            same_q = float(angle_between(self.requested, target.q)) < SAME_TARGET_RAD
+            w0, w1 = self._hold_omega, target.omega
+            same_w = (w0 is None and w1 is None) or (w0 is not None and w1 is not None and np.allclose(w0, w1, atol=1e-12))
+            return bool(same_q and same_w)
+        return target.kind in ("home", "retract") and target.kind == self.mode and self.torque_on
+
+    def _follow_rate(self, ts: float, state: JointState) -> JointState:
+        """Rate mode: re-plan from the commanded state each tick (the joint rates a payload rate
+        needs change with the joints); stop when the command was not refreshed in time."""
+        if ts - self._rate_t > self.cfg.command_timeout_s:
+            plan = self.online.to_rate(state, np.zeros(3))
+            self.mode, self.rate = "hold", None
+            self.requested = None
+            self.notes = (f"rate command expired: no refresh for {self.cfg.command_timeout_s:g} s; stopped",)
+            self._set_plan(plan, ts)
+            return self._state(ts)
+        try:
+            plan = self.online.to_rate(state, self.rate)
+        except Exception as exc:
+            self._count("plan_errors")
+            self.notes = (f"rate: could not plan ({type(exc).__name__}: {exc})",)
+            return state
+        self.notes = tuple(plan.notes)
+        self._set_plan(plan, ts)
+        return self._state(ts)
+
+    # ---- torque --------------------------------------------------------------------------------
+    def _torque_off(self) -> bool:
+        try:
+            self.rig.torque(False)
+        except BusError as exc:
+            self._fault(str(exc), self.k, exit_reason_of(exc))
+            return False
+        self.torque_on = False
+        self._retract_end = None
+        return True
+
+    def _torque_back_on(self, ts: float) -> bool:
+        """Torque on again after a retract: the servos hold where they hang, and the commanded state
+        starts there at rest."""
+        try:
+            fb = self.rig.read(allow_alert=True)
+            self.rig.torque(True)
+        except BusError as exc:
+            self._fault(str(exc), self.k, exit_reason_of(exc))
+            return False
+        here = np.clip(fb.theta, self.limits.low, self.limits.high)
+        self._set_plan(joint_plan(self.limits, self.gimbal, JointState(here, np.zeros(3), np.zeros(3)), here), ts)
+        self.torque_on = True
+        return True
+
+    # ---- status and recording ------------------------------------------------------------------
+    def target_of(self, cmd_theta) -> np.ndarray:
+        """The orientation being held: the plan's target, or in rate mode the commanded attitude."""
+        q = getattr(self.plan, "target_q", None)
+        if self.mode == "rate" or q is None:
+            return self.gimbal.forward(cmd_theta)
+        return np.asarray(q, dtype=float)
+
+    def _report(self, ts: float, phase: str, cmd_theta, fb, late: bool) -> None:
+        meas_q = self.gimbal.forward(fb.theta)
+        target_q = self.target_of(cmd_theta)
+        err = float(angle_between(target_q, meas_q))
+        point = math.nan
+        if self.boresight is not None:
+            a, b = quat_apply(target_q, self.boresight), quat_apply(meas_q, self.boresight)
+            point = float(np.arccos(np.clip(np.dot(a, b), -1.0, 1.0)))
+        margin = float(self.gimbal.singularity_margin(fb.theta))
+        if self.recorder is not None:
+            self.recorder.write(t=ts - self._t0, phase=phase, late=late, cmd_theta=cmd_theta, meas_theta=fb.theta,
+                                meas_velocity=fb.velocity, current_ma=fb.current_ma, hw_error=fb.hardware_error,
+                                target_q=target_q, meas_q=meas_q, error_rad=err, pointing_error_rad=point,
+                                margin_rad=margin)
+        elapsed = ts - self.plan_t0
+        running = self.mode == "rate" or elapsed < self.plan.duration
+        speed = float(np.max(np.abs(fb.velocity))) if np.all(np.isfinite(fb.velocity)) else 0.0
+        moving = bool(running or math.degrees(speed) > SETTLE_SPEED_DPS)
+        clamped = bool(getattr(self.plan, "clamped", False))
+        low, high = self.limits.low, self.limits.high
+        near = (fb.theta <= low + AT_LIMIT_TOLERANCE_RAD) | (fb.theta >= high - AT_LIMIT_TOLERANCE_RAD)
+        at_limit = tuple(bool(clamped and n) for n in near)
+        errors = fb.hardware_errors()
+        hw = tuple(tuple(errors.get(j, ())) for j in range(3))
+        status = Status(
+            t=ts - self._t0, mode=phase, q=meas_q, theta=np.array(fb.theta, dtype=float),
+            theta_cmd=np.array(cmd_theta, dtype=float), omega=self.gimbal.jacobian(fb.theta) @ fb.velocity,
+            target=None if self.mode == "rate" else target_q, requested=self.requested, rate=self.rate,
+            error_deg=math.degrees(err), pointing_error_deg=math.degrees(point), margin_deg=math.degrees(margin),
+            moving=moving, clamped=clamped, notes=self.notes, at_limit=at_limit, hardware_errors=hw,
+            faults=(self.fault,) if self.fault else (), torque=self.torque_on,
+            counters=self.counters.snapshot() if self.counters is not None else {},
+            ticks=self.ticks, late_ticks=self.late_ticks, skipped_ticks=self.skipped_ticks,
+            target_seq=self.target_seq, target_latency_s=self.target_latency_s, fault_kind=self.fault_kind)
+        self.last_status = status
+        self.hub.publish(status)
+
+    def _count(self, name: str) -> None:
+        if self.counters is not None:
+            self.counters.add(name)
+
+    # ---- stopping ------------------------------------------------------------------------------
+    def _fault(self, reason: str, k: int, kind: str) -> None:
+        """A bus or servo fault at tick k (``kind``: controller.stream.exit_reason_of, or "internal"):
+        decelerate inside the limits, hold or torque off per the config, and end the loop in mode
+        "fault" with the one-line reason."""
+        self.fault = " ".join(str(reason).split()) or "fault"
+        self.fault_kind = kind
+        self.mode = "fault"
+        self._stop_and_hold(k, "fault")
+
+    def _stop_and_hold(self, k: int, final_mode: str) -> None:
+        """Decelerate from the commanded state of slot k at the acceleration limit (as Streamer's
+        safe stop), then torque off if the config says so; publish the final status."""
+        t0 = self._t0
+        fb = None
+        if self.torque_on:
+            state = self._state(t0 + k * self.period)
+            ramp, ramp_dot = stop_ramp(self.limits, self.rate_hz, state.theta, state.theta_dot)
+            ramp, ramp_dot = np.vstack((state.theta, ramp)), np.vstack((state.theta_dot, ramp_dot))
+            goals = np.clip(ramp + self.feedforward_s * ramp_dot, self.limits.low, self.limits.high)
+            failures = 0
+            for j in range(len(ramp)):
+                slot_t = t0 + (k + j) * self.period
+                if self.clock.now() < slot_t:
+                    self.clock.sleep_until(slot_t)
+                try:
+                    self.rig.move(goals[min(j + 1, len(goals) - 1)])
+                    failures = 0
+                except BusError:
+                    failures += 1
+                    if failures >= STOP_MAX_BUS_FAILURES:
+                        break
+                try:
+                    fb = self.rig.read(allow_alert=True)
+                    self._report(slot_t, "stop", ramp[j], fb, False)
+                except BusError:
+                    pass                   # keep decelerating even if feedback fails
+            if self.cfg.torque_off_on_stop:
+                try:
+                    self.rig.torque(False)
+                    self.torque_on = False
+                except BusError:
+                    pass
+        self.mode = final_mode
+        if self.last_status is not None:
+            final = self.last_status
+            self.last_status = Status(**{**final.__dict__, "mode": final_mode, "moving": False,
+                                         "faults": (self.fault,) if self.fault else (), "torque": self.torque_on,
+                                         "fault_kind": self.fault_kind})
+            self.hub.publish(self.last_status)
