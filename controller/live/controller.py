@@ -199,15 +199,18 @@ class RigController:
 
     def sleep(self, seconds: float) -> None:
         """Let ``seconds`` pass on the controller's clock: on the virtual clock the loop runs that
-        many ticks (deterministically), on the wall clock this sleeps."""
+        many ticks (deterministically), on the wall clock this sleeps. RigFault if the rig stopped
+        on a fault (before or meanwhile)."""
         s = float(seconds)
         if not (math.isfinite(s) and s >= 0):
             raise ValueError(f"sleep: seconds must be a finite number >= 0, got {seconds!r}")
+        self._check()
         if self.clock_kind == "virtual":
-            self._check()
             self._loop.advance(int(round(s * self._loop.rate_hz)))
         else:
             time.sleep(s)
+        if self._loop.fault:
+            raise RigFault(self._loop.fault)
 
     def wait(self, timeout: float | None = None) -> Status:
         """Block until the latest target is reached: its plan has ended, no joint turns faster than

@@ -23,6 +23,7 @@ Listens on 127.0.0.1:DEFAULT_PORT unless told otherwise.
 """
 from __future__ import annotations
 
+import ipaddress
 import json
 import math
 import socket
@@ -63,6 +64,11 @@ def parse_listen(text: str) -> tuple[str, int]:
         host = host or DEFAULT_HOST
     else:
         host, port_s = text, str(DEFAULT_PORT)
+        if ":" in host:
+            try:
+                ipaddress.IPv6Address(host)
+            except ValueError:
+                raise ValueError(f"--listen {text}: expected HOST:PORT (an IPv6 address goes in brackets: [::1]:8765)") from None
     if not port_s.isdigit() or not 0 <= int(port_s) <= 65535:
         raise ValueError(f"--listen {text}: the port must be a number 0..65535, got {port_s!r}")
     return host, int(port_s)

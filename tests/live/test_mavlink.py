@@ -1,0 +1,329 @@
+"""The MAVLink gimbal device (and its manager) against the real pymavlink as the client, over UDP
+on 127.0.0.1, driving the simulated rig (MuJoCo behind the emulator) on the wall clock. Generous
+timeouts; rates are measured on the rig's own tick times, never on the test's clock."""
+from __future__ import annotations
+
+import math
+import os
+import socket
+import time
+
+import numpy as np
+import pytest
+
+from controller.live import RigController
+from controller.live import mavlink_frames as fr
+from controller.live.mavlink import MavlinkGimbal, open_connection
+from pymavlink import mavutil                       # (after controller.live.mavlink: MAVLink 2)
+from pymavlink.quaternion import Quaternion
+
+from controller.rotation import angle_between
+
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+CAMERA = os.path.join(ROOT, "config", "camera_gimbal.toml")
+M = mavutil.mavlink
+TIMEOUT_S = 30.0
+NAN = float("nan")
+LOCK_VEHICLE = M.GIMBAL_DEVICE_FLAGS_ROLL_LOCK | M.GIMBAL_DEVICE_FLAGS_PITCH_LOCK | M.GIMBAL_DEVICE_FLAGS_YAW_IN_VEHICLE_FRAME
+LOCK_EARTH = M.GIMBAL_DEVICE_FLAGS_ROLL_LOCK | M.GIMBAL_DEVICE_FLAGS_PITCH_LOCK | M.GIMBAL_DEVICE_FLAGS_YAW_IN_EARTH_FRAME
+
+
+def mavq(roll_deg, pitch_deg, yaw_deg):
+    return [float(x) for x in Quaternion([math.radians(roll_deg), math.radians(pitch_deg), math.radians(yaw_deg)]).q]
+
+
+def euler_deg(q):
+    return np.degrees(Quaternion([float(x) for x in q]).euler)
+
+
+def free_udp_port() -> int:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+@pytest.fixture(scope="module")
+def controller():
+    with RigController.open(CAMERA, port="sim", clock="wall") as c:
+        yield c
+
+
+class Client:
+    """A ground station (255, 190) on udpout: it speaks first, so the device learns its address."""
+
+    def __init__(self, port: int):
+        self.port = port
+        self.conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=255, source_component=190)
+        self.mav = self.conn.mav
+        self.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+
+    def wait(self, pred, what: str, timeout: float = TIMEOUT_S, each=None):
+        """The first message satisfying pred; `each()` is called between reads (to stream setpoints)."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if each is not None:
+                each()
+            m = self.conn.recv_match(blocking=True, timeout=0.05)
+            while m is not None:
+                if m.get_type() != "BAD_DATA" and pred(m):
+                    return m
+                m = self.conn.recv_match(blocking=False)
+        raise AssertionError(f"no {what} within {timeout} s")
+
+    def of_type(self, kind, extra=lambda m: True):
+        return lambda m: m.get_type() == kind and m.get_srcComponent() == 154 and extra(m)
+
+    def request(self, msg_id, target=(1, 154)):
+        self.mav.command_long_send(*target, M.MAV_CMD_REQUEST_MESSAGE, 0, msg_id, 0, 0, 0, 0, 0, 0)
+
+    def ack(self, command, what=""):
+        return self.wait(self.of_type("COMMAND_ACK", lambda m: m.command == command), f"COMMAND_ACK {command} {what}")
+
+    def close(self):
+        self.conn.close()
+
+
+@pytest.fixture
+def device(controller):
+    """A fresh MAVLink device on the shared rig (no vehicle state, no manager yet), and a client."""
+    port = free_udp_port()
+    gimbal = MavlinkGimbal(controller, open_connection(f"udpin:127.0.0.1:{port}"))
+    gimbal.start()
+    client = Client(port)
+    yield gimbal, client
+    client.close()
+    gimbal.close()
+
+
+def settle(controller, what: str, done=lambda st: True, each=None, new=True, since=None):
+    """Wait (streaming with each()) until a target newer than `since` (default: the latest now) has
+    arrived (unless new=False) and the rig holds its latest target within 0.5 deg."""
+    deadline = time.monotonic() + TIMEOUT_S
+    seq0 = controller.target_seq if since is None else since
+    while time.monotonic() < deadline:
+        if each is not None:
+            each()
+        st = controller.status()
+        arrived = controller.target_seq > seq0 or not new
+        if arrived and st.target_seq >= controller.target_seq and not st.moving and st.error_deg <= 0.5 and done(st):
+            return st
+        time.sleep(0.05)
+    raise AssertionError(f"{what}: not reached within {TIMEOUT_S} s: {controller.status().to_dict()}")
+
+
+def test_heartbeat_with_the_gimbal_type(device):
+    _, client = device
+    hb = client.wait(client.of_type("HEARTBEAT"), "HEARTBEAT from 1/154")
+    assert (hb.get_srcSystem(), hb.type, hb.autopilot, hb.system_status) == (1, M.MAV_TYPE_GIMBAL, M.MAV_AUTOPILOT_INVALID, M.MAV_STATE_ACTIVE)
+
+
+def test_information_requested_and_acknowledged_with_the_configs_limits(device, controller):
+    _, client = device
+    client.request(M.MAVLINK_MSG_ID_GIMBAL_DEVICE_INFORMATION)
+    ack = client.ack(M.MAV_CMD_REQUEST_MESSAGE)
+    assert ack.result == M.MAV_RESULT_ACCEPTED and (ack.target_system, ack.target_component) == (255, 190)
+    info = client.wait(client.of_type("GIMBAL_DEVICE_INFORMATION"), "GIMBAL_DEVICE_INFORMATION")
+    lim = fr.device_limits(controller.config)
+    got = {"roll": (info.roll_min, info.roll_max), "pitch": (info.pitch_min, info.pitch_max), "yaw": (info.yaw_min, info.yaw_max)}
+    for axis in fr.AXES:
+        assert got[axis] == pytest.approx(lim[axis], abs=1e-6), axis
+    assert np.degrees(got["pitch"]) == pytest.approx([-90, 45], abs=1e-4) and info.model_name == controller.config.name
+    assert info.cap_flags == info.cap_flags2 == fr.cap_flags(controller.config)
+    assert info.cap_flags & M.GIMBAL_DEVICE_CAP_FLAGS_HAS_RETRACT
+    # PX4 broadcasts the request; an unknown message id asked directly is DENIED, broadcast ignored
+    client.request(M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, target=(0, 0))
+    client.request(M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT)
+    assert client.ack(M.MAV_CMD_REQUEST_MESSAGE, "DENIED").result == M.MAV_RESULT_DENIED
+    client.request(M.MAVLINK_MSG_ID_GIMBAL_DEVICE_INFORMATION, target=(0, 0))
+    assert client.ack(M.MAV_CMD_REQUEST_MESSAGE).result == M.MAV_RESULT_ACCEPTED   # (the broadcast unknown: no ack)
+    client.wait(client.of_type("GIMBAL_DEVICE_INFORMATION"), "GIMBAL_DEVICE_INFORMATION (broadcast request)")
+    client.mav.command_long_send(1, 154, M.MAV_CMD_DO_SET_ROI_LOCATION, 0, 0, 0, 0, 0, 47.0, 8.0, 400.0)
+    assert client.ack(M.MAV_CMD_DO_SET_ROI_LOCATION).result == M.MAV_RESULT_UNSUPPORTED
+    client.mav.command_long_send(1, 154, M.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                                 M.MAVLINK_MSG_ID_GIMBAL_DEVICE_ATTITUDE_STATUS, 50_000, 0, 0, 0, 0, 0)
+    assert client.ack(M.MAV_CMD_SET_MESSAGE_INTERVAL).result == M.MAV_RESULT_ACCEPTED
+
+
+def test_an_attitude_set_is_reached(device, controller):
+    _, client = device
+    q = mavq(0, -30, 20)                                     # 30 deg down, 20 deg right
+    send = lambda: client.mav.gimbal_device_set_attitude_send(1, 154, LOCK_VEHICLE, q, NAN, NAN, NAN)
+    st = settle(controller, "pitch -30 yaw 20", each=send)
+    assert np.degrees(st.theta) == pytest.approx([-20, 0, 30], abs=0.5)   # yaw left -20 = right 20, pitch down 30
+
+    def near(m):
+        return float(np.degrees(angle_between(np.array(m.q), np.array(q)))) <= 0.5
+    status = client.wait(client.of_type("GIMBAL_DEVICE_ATTITUDE_STATUS", near), "status within 0.5 deg", each=send)
+    assert status.flags & M.GIMBAL_DEVICE_FLAGS_YAW_IN_VEHICLE_FRAME
+    assert status.failure_flags == 0 and math.isnan(status.delta_yaw)    # a manager sent setpoints; no vehicle state
+
+
+def test_a_rate_turns_at_the_commanded_rate_and_stops_when_not_refreshed(device, controller):
+    _, client = device
+    q = mavq(0, 0, 0)
+    settle(controller, "level", each=lambda: client.mav.gimbal_device_set_attitude_send(1, 154, LOCK_VEHICLE, q, NAN, NAN, NAN))
+    rate = lambda: client.mav.gimbal_device_set_attitude_send(1, 154, LOCK_VEHICLE, [NAN] * 4, NAN, NAN, 0.5)
+    samples = []
+    deadline = time.monotonic() + TIMEOUT_S
+    while len(samples) < 2 and time.monotonic() < deadline:    # 20 Hz refreshes; two statuses 1 s apart in rig time
+        rate()
+        time.sleep(0.05)
+        st = controller.status()
+        if st.mode == "rate" and (not samples and st.t > 0 or samples and st.t - samples[0].t >= 1.0):
+            if not samples:
+                time.sleep(0.3)                               # past the ramp-up
+                st = controller.status()
+            samples.append(st)
+    a, b = samples
+    yaw_deg = np.unwrap([euler_deg(fr.mav_from_rig(s.q))[2] for s in (a, b)], period=360)
+    yaw_rate = math.radians(float(yaw_deg[1] - yaw_deg[0])) / (b.t - a.t)     # MAVLink yaw: + right
+    assert yaw_rate == pytest.approx(0.5, rel=0.05)
+    last = controller.status().t                              # (the last refresh left just before this)
+    stopped = settle(controller, "stop after the rate expired", done=lambda st: st.mode == "hold", new=False)
+    assert any("expired" in n for n in stopped.notes)
+    assert stopped.t >= last + controller.config.command_timeout_s - 0.05   # not before it expired
+    assert np.max(np.abs(stopped.omega)) < math.radians(2.0)              # (one velocity unit is 1.37 deg/s)
+
+
+def test_a_target_past_a_stop_ends_at_the_stop_with_the_failure_flag(device, controller):
+    _, client = device
+    q = mavq(80, 0, 0)                                        # roll 80: the roll joint stops at 45
+    send = lambda: client.mav.gimbal_device_set_attitude_send(1, 154, LOCK_VEHICLE, q, NAN, NAN, NAN)
+    st = settle(controller, "roll into the stop", done=lambda st: st.clamped, each=send)
+    assert math.degrees(st.theta[1]) == pytest.approx(45.0, abs=0.5)
+    status = client.wait(client.of_type("GIMBAL_DEVICE_ATTITUDE_STATUS",
+                                        lambda m: m.failure_flags & M.GIMBAL_DEVICE_ERROR_FLAGS_AT_ROLL_LIMIT),
+                         "AT_ROLL_LIMIT", each=send)
+    assert euler_deg(status.q)[0] == pytest.approx(45.0, abs=0.5)
+    q = mavq(0, -10, 0)
+    send = lambda: client.mav.gimbal_device_set_attitude_send(1, 154, LOCK_VEHICLE, q, NAN, NAN, NAN)
+    settle(controller, "back inside", each=send)
+    status = client.wait(client.of_type("GIMBAL_DEVICE_ATTITUDE_STATUS", lambda m: m.failure_flags == 0), "no failure", each=send)
+
+
+def test_nan_garbage_and_other_targets_are_ignored_and_counted(device, controller):
+    _, client = device
+    q = mavq(0, -15, -10)
+    held = settle(controller, "a target to hold",
+                  each=lambda: client.mav.gimbal_device_set_attitude_send(1, 154, LOCK_VEHICLE, q, NAN, NAN, NAN))
+    time.sleep(0.2)                                           # the last repeats are in
+    held = controller.status()
+    before = held.counters
+    bad = [
+        lambda: client.mav.gimbal_device_set_attitude_send(2, 154, LOCK_VEHICLE, mavq(0, 40, 0), NAN, NAN, NAN),  # other system
+        lambda: client.mav.gimbal_device_set_attitude_send(1, 155, LOCK_VEHICLE, mavq(0, 40, 0), NAN, NAN, NAN),  # other component
+        lambda: client.mav.gimbal_device_set_attitude_send(1, 154, LOCK_VEHICLE, [1, 0, math.inf, 0], NAN, NAN, NAN),
+        lambda: client.mav.gimbal_device_set_attitude_send(1, 154, LOCK_VEHICLE, [0, 0, 0, 0], NAN, NAN, NAN),
+        lambda: client.mav.gimbal_device_set_attitude_send(1, 154, LOCK_VEHICLE, [3, 0, 0, 0], NAN, NAN, NAN),
+        lambda: client.mav.gimbal_device_set_attitude_send(1, 154, LOCK_VEHICLE, [NAN] * 4, NAN, math.inf, NAN),
+        lambda: client.mav.gimbal_device_set_attitude_send(1, 154, LOCK_VEHICLE, [NAN] * 4, NAN, NAN, NAN),  # nothing asked
+        lambda: client.mav.autopilot_state_for_gimbal_device_send(0, 0, 1, [0, 0, 0, 0], 0, 0, 0, 0, 0, NAN, 1, 2),
+        lambda: client.mav.command_long_send(7, 154, M.MAV_CMD_REQUEST_MESSAGE, 0, 283, 0, 0, 0, 0, 0, 0),  # other system
+    ]
+    for send in bad:
+        send()
+    raw = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    frame = bytearray(client.mav.gimbal_device_set_attitude_encode(1, 154, LOCK_VEHICLE, mavq(0, 40, 0), NAN, NAN, NAN)
+                      .pack(client.mav))
+    frame[-1] ^= 0xFF                                         # bad CRC
+    raw.sendto(bytes(frame), ("127.0.0.1", client.port))
+    raw.sendto(b"\x00\x11garbage, not MAVLink\x42" * 3, ("127.0.0.1", client.port))
+    raw.close()
+    client.request(M.MAVLINK_MSG_ID_GIMBAL_DEVICE_INFORMATION)      # a good message after them all
+    client.ack(M.MAV_CMD_REQUEST_MESSAGE)
+    time.sleep(0.3)
+    st = controller.status()
+    assert st.target_seq == held.target_seq and np.allclose(st.theta_cmd, held.theta_cmd)   # none acted on
+    grew = {k: st.counters.get(k, 0) - before.get(k, 0) for k in st.counters}
+    assert grew.get("mavlink_other_target", 0) == 3
+    assert grew.get("mavlink_malformed", 0) == 5
+    assert grew.get("mavlink_bad_data", 0) >= 2
+
+
+def test_earth_frame_hold_against_a_turning_vehicle(device, controller):
+    _, client = device
+    q_earth = mavq(0, -20, 0)                                 # 20 deg down, looking North
+    t0 = time.monotonic()
+
+    def vehicle_yaw_deg():
+        return min(60.0, 20.0 * (time.monotonic() - t0))      # turns right at 20 deg/s up to 60 deg
+
+    def stream():
+        yaw = vehicle_yaw_deg()
+        client.mav.autopilot_state_for_gimbal_device_send(0, 0, int((time.monotonic() - t0) * 1e6), mavq(0, 0, yaw), 0,
+                                                          0, 0, 0, 0, NAN, M.ESTIMATOR_ATTITUDE, M.MAV_LANDED_STATE_IN_AIR)
+        client.mav.gimbal_device_set_attitude_send(1, 154, LOCK_EARTH, q_earth, NAN, NAN, NAN)
+        time.sleep(0.05)
+
+    turning = []
+
+    def during(m):
+        if m.get_type() == "GIMBAL_DEVICE_ATTITUDE_STATUS" and m.get_srcComponent() == 154 and not math.isnan(m.delta_yaw):
+            turning.append((math.degrees(m.delta_yaw), euler_deg(m.q)))
+        return vehicle_yaw_deg() >= 60.0 and time.monotonic() - t0 > 4.0
+    client.wait(during, "the turn", each=stream)
+    st = settle(controller, "earth hold after the turn", each=stream)
+    assert math.degrees(st.theta[0]) == pytest.approx(60.0, abs=0.5)   # the camera turned left as far as the vehicle right
+    status = client.wait(client.of_type("GIMBAL_DEVICE_ATTITUDE_STATUS"), "status", each=stream)
+    assert math.degrees(status.delta_yaw) == pytest.approx(60.0, abs=0.1)
+    assert status.flags & M.GIMBAL_DEVICE_FLAGS_ACCEPTS_YAW_IN_EARTH_FRAME and status.flags & M.GIMBAL_DEVICE_FLAGS_YAW_LOCK
+    roll, pitch, yaw_vehicle_frame = euler_deg(status.q)
+    assert pitch == pytest.approx(-20.0, abs=0.5) and yaw_vehicle_frame + math.degrees(status.delta_yaw) == pytest.approx(0.0, abs=0.5)
+    moving = [(d, e) for d, e in turning if 5.0 < d < 55.0]
+    assert len(moving) >= 10
+    earth_yaw_error = [abs((e[2] + d + 180) % 360 - 180) for d, e in moving]
+    print(f"\nearth-frame hold while the vehicle turns at 20 deg/s: yaw error median "
+          f"{np.median(earth_yaw_error):.2f} deg, max {max(earth_yaw_error):.2f} deg")
+    assert np.median(earth_yaw_error) < 3.0          # (the median: a stall of the loaded test machine is not the rig's)
+
+
+def test_the_manager_messages(device, controller):
+    gimbal, client = device
+    client.request(M.MAVLINK_MSG_ID_GIMBAL_MANAGER_INFORMATION)
+    assert client.ack(M.MAV_CMD_REQUEST_MESSAGE).result == M.MAV_RESULT_ACCEPTED
+    info = client.wait(client.of_type("GIMBAL_MANAGER_INFORMATION"), "GIMBAL_MANAGER_INFORMATION")
+    assert info.gimbal_device_id == 154 and math.degrees(info.pitch_min) == pytest.approx(-90.0, abs=1e-4)
+    status = client.wait(client.of_type("GIMBAL_MANAGER_STATUS"), "GIMBAL_MANAGER_STATUS")
+    assert status.gimbal_device_id == 154 and status.primary_control_sysid == 0
+
+    send = lambda: client.mav.gimbal_manager_set_pitchyaw_send(1, 154, 0, 0, math.radians(-45), NAN, NAN, NAN)
+    st = settle(controller, "manager pitch -45", each=send)
+    yaw_before = euler_deg(fr.mav_from_rig(st.q))[2]
+    assert euler_deg(fr.mav_from_rig(st.q))[1] == pytest.approx(-45.0, abs=0.5)
+
+    seq = controller.target_seq
+    client.mav.command_long_send(1, 154, M.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW, 0, -10, 30, NAN, NAN, 0, 0, 0)
+    assert client.ack(M.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW).result == M.MAV_RESULT_ACCEPTED
+    st = settle(controller, "DO_GIMBAL_MANAGER_PITCHYAW -10 / 30", since=seq)
+    assert euler_deg(fr.mav_from_rig(st.q))[1:] == pytest.approx([-10.0, 30.0], abs=0.5)
+    assert yaw_before != pytest.approx(30.0, abs=5)
+
+    send = lambda: client.mav.gimbal_manager_set_attitude_send(1, 154, LOCK_VEHICLE, 0, mavq(0, 5, -25), NAN, NAN, NAN)
+    st = settle(controller, "GIMBAL_MANAGER_SET_ATTITUDE", each=send)
+    assert euler_deg(fr.mav_from_rig(st.q)) == pytest.approx([0, 5, -25], abs=0.5)
+    client.mav.gimbal_manager_set_pitchyaw_send(1, 154, 0, 3, 0.3, 0.3, NAN, NAN)   # another gimbal's (device id 3)
+
+    # someone else takes primary control: our commands are refused
+    client.mav.command_long_send(1, 154, M.MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE, 0, 42, 1, -1, -1, 0, 0, 0)
+    assert client.ack(M.MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE).result == M.MAV_RESULT_ACCEPTED
+    seq = controller.target_seq                      # (every message sent before the ack has been handled)
+    client.mav.command_long_send(1, 154, M.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW, 0, 0, 0, NAN, NAN, 0, 0, 0)
+    assert client.ack(M.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW, "DENIED").result == M.MAV_RESULT_DENIED
+    status = client.wait(client.of_type("GIMBAL_MANAGER_STATUS", lambda m: m.primary_control_sysid == 42), "primary 42/1")
+    assert status.primary_control_compid == 1
+    assert controller.target_seq == seq
+    client.mav.command_long_send(1, 154, M.MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE, 0, -2, -2, -1, -1, 0, 0, 0)   # "me"
+    client.ack(M.MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE)
+    client.wait(client.of_type("GIMBAL_MANAGER_STATUS", lambda m: m.primary_control_sysid == 255), "primary 255/190")
+
+    # RETRACT and NEUTRAL
+    client.mav.gimbal_manager_set_attitude_send(1, 154, M.GIMBAL_MANAGER_FLAGS_RETRACT, 0, [NAN] * 4, 0, 0, 0)
+    client.wait(client.of_type("HEARTBEAT", lambda m: m.system_status == M.MAV_STATE_STANDBY), "STANDBY (retracted)")
+    assert not controller.status().torque
+    seq = controller.target_seq
+    client.mav.gimbal_device_set_attitude_send(1, 154, M.GIMBAL_DEVICE_FLAGS_NEUTRAL, [NAN] * 4, NAN, NAN, NAN)
+    st = settle(controller, "neutral", done=lambda st: st.mode == "home", since=seq)
+    assert st.torque and np.degrees(st.theta) == pytest.approx([0, 0, 0], abs=0.5)
+    assert controller.status().counters.get("mavlink_other_target", 0) >= 1
