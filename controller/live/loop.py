@@ -28,10 +28,10 @@ from controller.live.online_standin import JointState
 from controller.live.status import Status
 from controller.planner.joint_trajectory import JointTrajectory
 from controller.planner.transitions import ruckig_between
-from controller.rotation import angle_between, quat_apply
+from controller.rotation import angle_between
 from controller.stream import LATE_FRACTION, STOP_MAX_BUS_FAILURES, exit_reason_of, stop_ramp
 
-__all__ = ["LiveLoop", "TargetSlot", "Target", "JointPlan", "TARGET_KINDS", "SETTLE_TOLERANCE_DEG",
+__all__ = ["LiveLoop", "TargetSlot", "Target", "JointPlan", "joint_plan", "rotate", "payload_rate", "TARGET_KINDS", "SETTLE_TOLERANCE_DEG",
            "SETTLE_SPEED_DPS", "AT_LIMIT_TOLERANCE_RAD", "RETRACT_SETTLE_S"]
 
 TARGET_KINDS = ("hold", "rate", "home", "retract", "stop")
@@ -111,6 +111,26 @@ def joint_plan(limits, gimbal, state: JointState, end_theta) -> JointPlan:
         t, th, thd, thdd = ruckig_between(limits, state.theta, state.theta_dot, state.theta_ddot, end, z, z, PLAN_RATE_HZ)
         th[0], th[-1] = state.theta, end
     return JointPlan(JointTrajectory(t, th, thd, thdd), gimbal.forward(end))
+
+
+def rotate(q, v) -> np.ndarray:
+    """The vector v (3,) turned by the unit quaternion q (4,) (one orientation: cheaper per tick
+    than the vectorised controller.rotation.quat_apply)."""
+    w, u = float(q[0]), np.asarray(q[1:], dtype=float)
+    t = 2.0 * np.cross(u, v)
+    return v + w * t + np.cross(u, t)
+
+
+def payload_rate(axes, theta, theta_dot) -> np.ndarray:
+    """The payload's angular velocity (3,) [rad/s, base frame] of joint rates theta_dot at theta:
+    J(theta) theta_dot, with J's columns the current joint axes (controller.kinematics), per tick."""
+    a1, a2, a3 = axes
+    half1, half2 = 0.5 * float(theta[0]), 0.5 * float(theta[1])
+    q1 = np.concatenate(([math.cos(half1)], math.sin(half1) * a1))
+    q2 = np.concatenate(([math.cos(half2)], math.sin(half2) * a2))
+    axis2 = rotate(q1, a2)
+    axis3 = rotate(q1, rotate(q2, a3))
+    return theta_dot[0] * a1 + theta_dot[1] * axis2 + theta_dot[2] * axis3
 
 
 class LiveLoop:
@@ -385,22 +405,22 @@ class LiveLoop:
     def _report(self, ts: float, phase: str, cmd_theta, fb, late: bool) -> None:
         meas_q = self.gimbal.forward(fb.theta)
         target_q = self.target_of(cmd_theta)
-        err = float(angle_between(target_q, meas_q))
+        err = 2.0 * math.acos(min(1.0, abs(float(np.dot(target_q, meas_q)))))
         point = math.nan
         if self.boresight is not None:
-            a, b = quat_apply(target_q, self.boresight), quat_apply(meas_q, self.boresight)
-            point = float(np.arccos(np.clip(np.dot(a, b), -1.0, 1.0)))
+            a, b = rotate(target_q, self.boresight), rotate(meas_q, self.boresight)
+            point = math.acos(max(-1.0, min(1.0, float(np.dot(a, b)))))
         margin = float(self.gimbal.singularity_margin(fb.theta))
-        if self.recorder is not None:
+        clamped = bool(getattr(self.plan, "clamped", False))
+        if self.recorder is not None:        # a clamped target: the "stop" departure of controller.planner.departures
             self.recorder.write(t=ts - self._t0, phase=phase, late=late, cmd_theta=cmd_theta, meas_theta=fb.theta,
                                 meas_velocity=fb.velocity, current_ma=fb.current_ma, hw_error=fb.hardware_error,
                                 target_q=target_q, meas_q=meas_q, error_rad=err, pointing_error_rad=point,
-                                margin_rad=margin)
+                                margin_rad=margin, departure="stop" if clamped else "")
         elapsed = ts - self.plan_t0
         running = self.mode == "rate" or elapsed < self.plan.duration
         speed = float(np.max(np.abs(fb.velocity))) if np.all(np.isfinite(fb.velocity)) else 0.0
         moving = bool(running or math.degrees(speed) > SETTLE_SPEED_DPS)
-        clamped = bool(getattr(self.plan, "clamped", False))
         low, high = self.limits.low, self.limits.high
         near = (fb.theta <= low + AT_LIMIT_TOLERANCE_RAD) | (fb.theta >= high - AT_LIMIT_TOLERANCE_RAD)
         at_limit = tuple(bool(clamped and n) for n in near)
@@ -408,7 +428,7 @@ class LiveLoop:
         hw = tuple(tuple(errors.get(j, ())) for j in range(3))
         status = Status(
             t=ts - self._t0, mode=phase, q=meas_q, theta=np.array(fb.theta, dtype=float),
-            theta_cmd=np.array(cmd_theta, dtype=float), omega=self.gimbal.jacobian(fb.theta) @ fb.velocity,
+            theta_cmd=np.array(cmd_theta, dtype=float), omega=payload_rate(self.gimbal.axes, fb.theta, fb.velocity),
             target=None if self.mode == "rate" else target_q, requested=self.requested, rate=self.rate,
             error_deg=math.degrees(err), pointing_error_deg=math.degrees(point), margin_deg=math.degrees(margin),
             moving=moving, clamped=clamped, notes=self.notes, at_limit=at_limit, hardware_errors=hw,
