@@ -26,6 +26,7 @@ import numpy as np
 from controller.dynamixel import BusError
 from controller.live.online_standin import JointState
 from controller.live.status import Status
+from controller.live.streaming import TargetStream
 from controller.planner.joint_trajectory import JointTrajectory
 from controller.planner.transitions import ruckig_between
 from controller.rotation import angle_between
@@ -40,6 +41,7 @@ SETTLE_SPEED_DPS = 2.0           # ... and no joint turns faster than this [deg/
 AT_LIMIT_TOLERANCE_RAD = math.radians(0.5)   # a joint this close to a stop is "at the limit"
 RETRACT_SETTLE_S = 0.3           # retract waits this long at its pose before torque off [s]
 PLAN_RATE_HZ = 1000.0            # joint moves (home, retract) are stored at 1 kHz
+SPIN_S = 0.0003                  # the last this much before a slot is spun, not slept (wake-up precision)
 SAME_TARGET_RAD = 1e-9           # a repeated target this close to the held one is a refresh, not a move
 
 
@@ -163,7 +165,10 @@ class LiveLoop:
         self._t0 = clock.now()
         self.mode = "hold"
         self.requested = None
-        self._hold_omega = None
+        self._hold_omega = None          # the arrival rate a hold target came with (None: at rest)
+        self._hold_estimated = False     # ... or the rate estimated from a stream of targets
+        self._hold_expires = math.inf    # a moving hold target comes to rest after this [s]
+        self._stream = TargetStream()
         self.rate = None
         self._rate_t = 0.0
         self.notes: tuple[str, ...] = ()
@@ -247,8 +252,8 @@ class LiveLoop:
             remaining = slot_t - self.clock.now()
             if remaining <= 0.0:
                 return
-            if remaining > 0.002:
-                self.slot.wake.wait(remaining - 0.001)
+            if remaining > SPIN_S:
+                self.slot.wake.wait(remaining - SPIN_S)
                 self.slot.wake.clear()
 
     # ---- one tick ------------------------------------------------------------------------------
@@ -258,6 +263,8 @@ class LiveLoop:
         state = self._state(ts)
         if self.mode == "rate" and self.plan_t0 != ts:      # (not just planned for this slot)
             state = self._follow_rate(ts, state)
+        elif self.mode == "hold" and ts > self._hold_expires:
+            state = self._end_moving_hold(ts, state)
         if self._retract_end is not None and self.torque_on and ts >= self._retract_end:
             if not self._torque_off():
                 return False
@@ -304,7 +311,16 @@ class LiveLoop:
         self._seen_seq = target.seq
         if target.kind == "rate":
             self._rate_t = target.received_t
-        if self._is_refresh(target) or (not self.torque_on and target.kind in ("retract", "stop")):
+        omega, expires, estimated = target.omega, math.inf, False
+        if target.kind == "hold" and target.omega is None:
+            omega, expires = self._stream.update(target.q, target.received_t)
+            estimated = omega is not None
+        elif target.kind == "hold":
+            self._stream.reset()
+            expires = target.received_t + self.cfg.command_timeout_s
+        else:
+            self._stream.reset()
+        if self._is_refresh(target, estimated) or (not self.torque_on and target.kind in ("retract", "stop")):
             if self._pending is not None:   # in force already (or limp: nothing to stop)
                 self._pending = (target.seq, self._pending[1])
             else:
@@ -316,7 +332,7 @@ class LiveLoop:
         notes: list[str] = []
         try:
             if target.kind == "hold":
-                plan = self.online.to_orientation(state, target.q, omega=target.omega)
+                plan = self.online.to_orientation(state, target.q, omega=omega)
             elif target.kind == "rate":
                 plan = self.online.to_rate(state, target.omega)
             elif target.kind == "home":
@@ -333,6 +349,8 @@ class LiveLoop:
         self.mode = {"hold": "hold", "rate": "rate", "home": "home", "retract": "retract", "stop": "stopped"}[target.kind]
         self.requested = target.q if target.kind == "hold" else None
         self._hold_omega = target.omega if target.kind == "hold" else None
+        self._hold_estimated = estimated
+        self._hold_expires = expires
         self.rate = target.omega if target.kind == "rate" else None
         self._retract_end = ts + plan.duration + RETRACT_SETTLE_S if target.kind == "retract" else None
         notes += list(plan.notes)
@@ -340,14 +358,32 @@ class LiveLoop:
         self._set_plan(plan, ts)
         self._pending = (target.seq, target.received_ns)
 
-    def _is_refresh(self, target: Target) -> bool:
-        """A repeat of the target in force (managers resend theirs at 5-50 Hz): not a new move."""
-        if target.kind == "hold" and self.mode == "hold" and self.requested is not None:
+    def _is_refresh(self, target: Target, estimated: bool) -> bool:
+        """A repeat of the target in force (managers resend theirs at 5-50 Hz): not a new move.
+        (A repeat of a streamed target is the stream stopping: planned, to rest.)"""
+        if target.kind == "hold" and self.mode == "hold" and self.requested is not None and not estimated \
+                and not self._hold_estimated:
             same_q = float(angle_between(self.requested, target.q)) < SAME_TARGET_RAD
             w0, w1 = self._hold_omega, target.omega
             same_w = (w0 is None and w1 is None) or (w0 is not None and w1 is not None and np.allclose(w0, w1, atol=1e-12))
             return bool(same_q and same_w)
         return target.kind in ("home", "retract") and target.kind == self.mode and self.torque_on
+
+    def _end_moving_hold(self, ts: float, state: JointState) -> JointState:
+        """A hold target that moved (its own rate, or a stream's) was not followed by another in
+        time: come to rest at it."""
+        try:
+            plan = self.online.to_orientation(state, self.requested)
+        except Exception as exc:
+            self._count("plan_errors")
+            plan = self.online.to_rate(state, np.zeros(3))
+            self.notes = (f"hold: could not plan ({type(exc).__name__}: {exc}); stopping",)
+        else:
+            why = "target stream ended" if self._hold_estimated else "moving target not refreshed"
+            self.notes = tuple(plan.notes) + (f"{why}: at rest at the last target",)
+        self._hold_expires, self._hold_estimated, self._hold_omega = math.inf, False, None
+        self._set_plan(plan, ts)
+        return self._state(ts)
 
     def _follow_rate(self, ts: float, state: JointState) -> JointState:
         """Rate mode: re-plan from the commanded state each tick (the joint rates a payload rate

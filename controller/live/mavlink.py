@@ -35,6 +35,12 @@ What it does (MAVLink 2; message names as in the common message set):
   Manager and device are one component: the manager messages name this component as their
   gimbal_device_id and the device messages carry gimbal_device_id 0, as for a separate device.
 
+Who commands: any sender's GIMBAL_DEVICE_SET_ATTITUDE addressed to this component is taken (a
+device has one manager in practice: the autopilot, or this component's own manager); NO_MANAGER is
+reported until the first setpoint (device or manager message) or a configured primary control.
+YAW_LOCK with YAW_IN_VEHICLE_FRAME (lock is the behaviour, the frame how the number is written):
+the yaw is turned into the earth frame with the heading at its arrival and held there.
+
 Accepted addressing: target_system 0 or ours, target_component 0 or ours (ArduPilot addresses the
 gimbal, PX4 and MAVSDK broadcast). Everything else is ignored. Counted in the rig's status
 (``counters``): mavlink_bad_data (bad CRC, bad frames), mavlink_unknown (unknown message ids),
@@ -357,6 +363,12 @@ class MavlinkGimbal:
                       | (M.GIMBAL_DEVICE_FLAGS_PITCH_LOCK if pitch_locked else 0)
                       | (M.GIMBAL_DEVICE_FLAGS_YAW_LOCK if earth else 0))
         if q is not None:
+            vehicle_frame = flags & M.GIMBAL_DEVICE_FLAGS_YAW_IN_VEHICLE_FRAME
+            if vehicle_frame and flags & M.GIMBAL_DEVICE_FLAGS_YAW_LOCK and self.vehicle_q is not None:
+                # lock = behaviour, frame = how the number is written (2022 redesign): a yaw given
+                # relative to the heading but locked is held where it points now, in the earth frame
+                q = quat_multiply(fr.yaw_quat(fr.yaw_of(self.vehicle_q)), q)
+                flags = (flags & ~M.GIMBAL_DEVICE_FLAGS_YAW_IN_VEHICLE_FRAME) | M.GIMBAL_DEVICE_FLAGS_YAW_IN_EARTH_FRAME
             self.setpoint = (q, flags)
             self._hold(received_ns)
         elif np.any(np.isfinite(rates)):

@@ -100,6 +100,21 @@ def test_a_rate_turns_the_payload_at_that_rate_and_expires_without_a_refresh(gim
     assert np.max(np.abs(np.degrees(c.omega))) < 0.5
 
 
+def test_a_stream_of_targets_that_stops_comes_to_rest_at_its_last_target(gimbal):
+    sub = gimbal.subscribe(maxsize=10_000)
+    for k in range(50):                                  # a target moving at 50 deg/s, streamed at 50 Hz
+        gimbal.point(quat=yaw_pitch(1.0 * k, 10.0))
+        gimbal.sleep(0.02)
+    st = gimbal.wait(timeout=3)
+    assert st.mode == "hold" and st.error_deg <= 0.5 and not st.moving
+    assert math.degrees(float(angle_between(st.target, yaw_pitch(49.0, 10.0)))) < 1e-6
+    yaw = []
+    while (s := sub.get(timeout=0)) is not None:
+        yaw.append(math.degrees(s.theta_cmd[0]))
+    assert max(yaw) < 49.0 + 5.0                         # no run past the end of the stream
+    assert yaw[-1] == pytest.approx(49.0, abs=1e-6)
+
+
 def test_retract_parks_at_the_configured_pose_and_releases_then_a_target_holds_again(gimbal):
     gimbal.point(hpr=(40, 0, 0), degrees=True, wait=True, timeout=5)
     st = gimbal.retract(wait=True, timeout=5)

@@ -327,3 +327,24 @@ def test_the_manager_messages(device, controller):
     st = settle(controller, "neutral", done=lambda st: st.mode == "home", since=seq)
     assert st.torque and np.degrees(st.theta) == pytest.approx([0, 0, 0], abs=0.5)
     assert controller.status().counters.get("mavlink_other_target", 0) >= 1
+
+
+def test_a_locked_yaw_written_in_the_vehicle_frame_is_held_in_the_earth_frame(device, controller):
+    _, client = device
+    heading = [30.0]
+
+    def vehicle():
+        client.mav.autopilot_state_for_gimbal_device_send(0, 0, 0, mavq(0, 0, heading[0]), 0, 0, 0, 0, 0, NAN,
+                                                          M.ESTIMATOR_ATTITUDE, M.MAV_LANDED_STATE_IN_AIR)
+        time.sleep(0.05)
+    for _ in range(5):
+        vehicle()
+    seq = controller.target_seq
+    client.mav.gimbal_device_set_attitude_send(1, 154, LOCK_VEHICLE | M.GIMBAL_DEVICE_FLAGS_YAW_LOCK, mavq(0, -10, 0),
+                                               NAN, NAN, NAN)           # straight ahead now, and locked there
+    st = settle(controller, "locked ahead", each=vehicle, since=seq)
+    assert math.degrees(st.theta[0]) == pytest.approx(0.0, abs=0.5)
+    heading[0] = 60.0                                               # the vehicle turns 30 deg right
+    st = settle(controller, "held against the turn", each=vehicle, done=lambda st: abs(math.degrees(st.theta[0]) - 30) < 0.5,
+                new=False)
+    assert math.degrees(st.theta[2]) == pytest.approx(10.0, abs=0.5)
