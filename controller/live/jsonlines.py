@@ -284,6 +284,9 @@ class JsonLinesServer:
             return self._bad(f"{cmd}: {exc}" if not str(exc).startswith(cmd) else str(exc), ident, cmd)
         except RigFault as exc:
             return _reply(False, ident, cmd, error=f"rig fault: {exc.reason}")
+        except Exception as exc:            # a defect must not end the connection: say so, serve on
+            self.controller.counters.add("json_internal_errors")
+            return _reply(False, ident, cmd, error=f"internal error: {type(exc).__name__}: {exc}")
         return _reply(True, ident, cmd, **result)
 
     def _bad(self, error: str, ident=None, cmd=None) -> dict:

@@ -45,7 +45,7 @@ Accepted addressing: target_system 0 or ours, target_component 0 or ours (ArduPi
 gimbal, PX4 and MAVSDK broadcast). Everything else is ignored. Counted in the rig's status
 (``counters``): mavlink_bad_data (bad CRC, bad frames), mavlink_unknown (unknown message ids),
 mavlink_other_target, mavlink_malformed (NaN/inf/zero where a value is needed, bad quaternions),
-mavlink_not_in_control, mavlink_earth_frame_stale, mavlink_send_errors.
+mavlink_not_in_control, mavlink_earth_frame_stale, mavlink_send_errors, mavlink_internal_errors.
 """
 from __future__ import annotations
 
@@ -199,7 +199,10 @@ class MavlinkGimbal:
             now = time.monotonic()
             for kind, period in self.periods.items():
                 if period > 0 and now >= self._due[kind]:
-                    self._send_periodic(kind)
+                    try:
+                        self._send_periodic(kind)
+                    except RigFault:
+                        pass                         # no status yet (the loop ended before its first tick)
                     self._due[kind] = max(self._due[kind] + period, now)
             wait = max(0.0, min(self._due[k] for k in self.periods if self.periods[k] > 0) - time.monotonic())
             try:
@@ -254,6 +257,10 @@ class MavlinkGimbal:
             handler(msg, received_ns)
         except RigFault:
             pass                                     # the rig stopped: the status says so to everyone
+        except ValueError:
+            self._malformed()                        # values the rig refused (controller.live.targets)
+        except Exception:                            # a defect must not end the device: count it, serve on
+            self.controller.counters.add("mavlink_internal_errors")
 
     def _for_me(self, msg) -> bool:
         return msg.target_system in (0, self.sysid) and msg.target_component in (0, self.compid)
