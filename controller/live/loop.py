@@ -29,7 +29,7 @@ from controller.live.status import Status
 from controller.live.streaming import TargetStream
 from controller.planner.joint_trajectory import JointTrajectory
 from controller.planner.transitions import ruckig_between
-from controller.rotation import angle_between
+from controller.rotation import angle_between, quat_from_rotvec, quat_multiply
 from controller.stream import LATE_FRACTION, STOP_MAX_BUS_FAILURES, exit_reason_of, stop_ramp
 
 __all__ = ["LiveLoop", "TargetSlot", "Target", "JointPlan", "joint_plan", "rotate", "payload_rate", "TARGET_KINDS", "SETTLE_TOLERANCE_DEG",
@@ -42,6 +42,7 @@ AT_LIMIT_TOLERANCE_RAD = math.radians(0.5)   # a joint this close to a stop is "
 RETRACT_SETTLE_S = 0.3           # retract waits this long at its pose before torque off [s]
 PLAN_RATE_HZ = 1000.0            # joint moves (home, retract) are stored at 1 kHz
 SPIN_S = 0.0003                  # the last this much before a slot is spun, not slept (wake-up precision)
+INTERCEPT_LEAD_S = 0.03          # a moving target is met at most this far ahead of where it was given
 SAME_TARGET_RAD = 1e-9           # a repeated target this close to the held one is a refresh, not a move
 
 
@@ -168,6 +169,7 @@ class LiveLoop:
         self._hold_omega = None          # the arrival rate a hold target came with (None: at rest)
         self._hold_estimated = False     # ... or the rate estimated from a stream of targets
         self._hold_expires = math.inf    # a moving hold target comes to rest after this [s]
+        self._moving_target = None       # (q, omega, t) of a moving hold target: where it is at t
         self._stream = TargetStream()
         self.rate = None
         self._rate_t = 0.0
@@ -332,7 +334,7 @@ class LiveLoop:
         notes: list[str] = []
         try:
             if target.kind == "hold":
-                plan = self.online.to_orientation(state, target.q, omega=omega)
+                plan = self._intercept(state, target, omega, ts)
             elif target.kind == "rate":
                 plan = self.online.to_rate(state, target.omega)
             elif target.kind == "home":
@@ -351,6 +353,8 @@ class LiveLoop:
         self._hold_omega = target.omega if target.kind == "hold" else None
         self._hold_estimated = estimated
         self._hold_expires = expires
+        moves = target.kind == "hold" and omega is not None and bool(np.any(omega))
+        self._moving_target = (target.q, np.asarray(omega, dtype=float), target.received_t) if moves else None
         self.rate = target.omega if target.kind == "rate" else None
         self._retract_end = ts + plan.duration + RETRACT_SETTLE_S if target.kind == "retract" else None
         notes += list(plan.notes)
@@ -369,6 +373,19 @@ class LiveLoop:
             return bool(same_q and same_w)
         return target.kind in ("home", "retract") and target.kind == self.mode and self.torque_on
 
+    def _intercept(self, state: JointState, target: Target, omega, ts: float):
+        """The plan to an orientation target; a moving one (its own rate, or a stream's) is met
+        where it will be when the plan arrives (planned once more with the first plan's duration,
+        up to INTERCEPT_LEAD_S: a straight-line guess of a target's path only holds that long),
+        arriving with its rate, so a moving target is tracked rather than chased."""
+        plan = self.online.to_orientation(state, target.q, omega=omega)
+        if omega is None or not np.any(omega):
+            return plan
+        lead = min(plan.duration, INTERCEPT_LEAD_S) + max(0.0, ts - target.received_t)
+        if not (math.isfinite(lead) and lead > 0.0):
+            return plan
+        return self.online.to_orientation(state, quat_multiply(quat_from_rotvec(omega * lead), target.q), omega=omega)
+
     def _end_moving_hold(self, ts: float, state: JointState) -> JointState:
         """A hold target that moved (its own rate, or a stream's) was not followed by another in
         time: come to rest at it."""
@@ -382,6 +399,7 @@ class LiveLoop:
             why = "target stream ended" if self._hold_estimated else "moving target not refreshed"
             self.notes = tuple(plan.notes) + (f"{why}: at rest at the last target",)
         self._hold_expires, self._hold_estimated, self._hold_omega = math.inf, False, None
+        self._moving_target = None
         self._set_plan(plan, ts)
         return self._state(ts)
 
@@ -431,16 +449,21 @@ class LiveLoop:
         return True
 
     # ---- status and recording ------------------------------------------------------------------
-    def target_of(self, cmd_theta) -> np.ndarray:
-        """The orientation being held: the plan's target, or in rate mode the commanded attitude."""
+    def target_of(self, cmd_theta, ts: float) -> np.ndarray:
+        """The orientation being held: the plan's target; a moving target where it is now (until
+        it expires); in rate mode the commanded attitude."""
         q = getattr(self.plan, "target_q", None)
         if self.mode == "rate" or q is None:
             return self.gimbal.forward(cmd_theta)
+        moving = self._moving_target
+        if self.mode == "hold" and moving is not None and not getattr(self.plan, "clamped", False):
+            q0, omega, t0 = moving
+            return quat_multiply(quat_from_rotvec(omega * (ts - t0)), q0)
         return np.asarray(q, dtype=float)
 
     def _report(self, ts: float, phase: str, cmd_theta, fb, late: bool) -> None:
         meas_q = self.gimbal.forward(fb.theta)
-        target_q = self.target_of(cmd_theta)
+        target_q = self.target_of(cmd_theta, ts)
         err = 2.0 * math.acos(min(1.0, abs(float(np.dot(target_q, meas_q)))))
         point = math.nan
         if self.boresight is not None:
