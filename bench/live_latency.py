@@ -12,6 +12,7 @@ Usage: .venv/bin/python bench/live_latency.py [--targets N]
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import socket
@@ -24,6 +25,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+from controller.config import load_rig  # noqa: E402
 from controller.live import RigController  # noqa: E402
 from controller.live.jsonlines import JsonLinesServer  # noqa: E402
 from controller.live.mavlink import MavlinkGimbal, open_connection  # noqa: E402
@@ -69,8 +71,12 @@ def main() -> int:
     args = parser.parse_args()
     rng = np.random.default_rng(3)
     emulator, pty = start_emulator()
+    # The emulated servos share this machine's CPU: a late status packet is a busy moment, not a
+    # lost servo (as controller.session allows the in-process simulated rig).
+    cfg = load_rig(CAMERA)
+    cfg = dataclasses.replace(cfg, bus=dataclasses.replace(cfg.bus, timeout_ms=250.0))
     try:
-        with RigController.open(CAMERA, port=pty, clock="wall") as controller:
+        with RigController.open(cfg, port=pty, clock="wall") as controller:
             period = 1.0 / controller.config.rate_hz
             goal = period + 1e-3
             server = JsonLinesServer(controller, "127.0.0.1", 0)

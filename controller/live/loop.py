@@ -32,8 +32,8 @@ from controller.planner.transitions import ruckig_between
 from controller.rotation import angle_between, quat_from_rotvec, quat_multiply
 from controller.stream import LATE_FRACTION, STOP_MAX_BUS_FAILURES, exit_reason_of, stop_ramp
 
-__all__ = ["LiveLoop", "TargetSlot", "Target", "JointPlan", "joint_plan", "rotate", "payload_rate", "TARGET_KINDS", "SETTLE_TOLERANCE_DEG",
-           "SETTLE_SPEED_DPS", "AT_LIMIT_TOLERANCE_RAD", "RETRACT_SETTLE_S"]
+__all__ = ["LiveLoop", "TargetSlot", "Target", "JointPlan", "joint_plan", "rotate", "payload_rate", "TARGET_KINDS",
+           "SETTLE_TOLERANCE_DEG", "SETTLE_SPEED_DPS", "AT_LIMIT_TOLERANCE_RAD", "RETRACT_SETTLE_S", "INTERCEPT_LEAD_S"]
 
 TARGET_KINDS = ("hold", "rate", "home", "retract", "stop")
 SETTLE_TOLERANCE_DEG = 0.5       # a hold target is reached when the measured attitude is this close

@@ -61,7 +61,8 @@ from pymavlink import mavutil  # noqa: E402
 
 from controller.live import mavlink_frames as fr  # noqa: E402
 from controller.live.controller import RigFault  # noqa: E402
-from controller.rotation import euler_from_quat, matrix_from_quat, quat_conjugate, quat_from_euler, quat_multiply, rotvec_from_quat  # noqa: E402
+from controller.rotation import (euler_from_quat, matrix_from_quat, quat_conjugate, quat_from_euler,  # noqa: E402
+                                 quat_multiply, rotvec_from_quat)
 
 if mavutil.mavlink.WIRE_PROTOCOL_VERSION != "2.0":       # mavutil was imported earlier, for MAVLink 1
     mavutil.set_dialect(mavutil.current_dialect)

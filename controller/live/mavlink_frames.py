@@ -181,11 +181,8 @@ def cap_flags(cfg) -> int:
     flags = F.GIMBAL_DEVICE_CAP_FLAGS_HAS_NEUTRAL | F.GIMBAL_DEVICE_CAP_FLAGS_SUPPORTS_YAW_IN_EARTH_FRAME
     if cfg.retract_pose is not None:
         flags |= F.GIMBAL_DEVICE_CAP_FLAGS_HAS_RETRACT
-    per_axis = {
-        "roll": F.GIMBAL_DEVICE_CAP_FLAGS_HAS_ROLL_AXIS | F.GIMBAL_DEVICE_CAP_FLAGS_HAS_ROLL_FOLLOW | F.GIMBAL_DEVICE_CAP_FLAGS_HAS_ROLL_LOCK,
-        "pitch": F.GIMBAL_DEVICE_CAP_FLAGS_HAS_PITCH_AXIS | F.GIMBAL_DEVICE_CAP_FLAGS_HAS_PITCH_FOLLOW | F.GIMBAL_DEVICE_CAP_FLAGS_HAS_PITCH_LOCK,
-        "yaw": F.GIMBAL_DEVICE_CAP_FLAGS_HAS_YAW_AXIS | F.GIMBAL_DEVICE_CAP_FLAGS_HAS_YAW_FOLLOW | F.GIMBAL_DEVICE_CAP_FLAGS_HAS_YAW_LOCK,
-    }
+    per_axis = {axis: sum(getattr(F, f"GIMBAL_DEVICE_CAP_FLAGS_HAS_{axis.upper()}_{kind}") for kind in ("AXIS", "FOLLOW", "LOCK"))
+                for axis in AXES}
     for axis in joint_axes(cfg):
         if axis is not None:
             flags |= per_axis[axis]

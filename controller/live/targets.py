@@ -12,7 +12,8 @@ from numbers import Real
 
 import numpy as np
 
-from controller.rotation import RotationError, look_at as look_at_direction, quat_from_euler, quat_from_hpr, quat_from_matrix, quat_normalize
+from controller.rotation import RotationError, quat_from_euler, quat_from_hpr, quat_from_matrix, quat_normalize
+from controller.rotation import look_at as look_at_direction
 
 __all__ = ["numbers", "orientation", "angular_velocity", "TARGET_FORMS"]
 
