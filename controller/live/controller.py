@@ -135,41 +135,44 @@ class RigController:
     # ---- targets -------------------------------------------------------------------------------
     def point(self, quat=None, *, euler=None, seq=None, hpr=None, look_at=None, matrix=None,
               degrees: bool = False, omega=None, wait: bool = False, timeout: float | None = None,
-              received_ns: int | None = None) -> Status | None:
+              received_ns: int | None = None) -> Status | int:
         """Hold an orientation given as exactly one of ``quat`` (w, x, y, z, payload -> base),
         ``euler`` with ``seq`` (scipy naming), ``hpr``, ``look_at`` (base-frame direction) or
         ``matrix`` (3, 3); ``degrees`` for euler and hpr. ``omega`` (3,) rad/s, base frame: arrive
         turning at this payload angular velocity (a moving target; default at rest).
-        ``wait=True`` blocks until the rig has settled (see :meth:`wait`) and returns its Status.
-        ``received_ns``: when the target arrived (time.monotonic_ns), for latency figures.
-        ValueError for a malformed target (nothing moves); RigFault after a fault."""
+        Returns the target's sequence number (``status().target_seq`` reaches it once a goal
+        reflects it); ``wait=True`` blocks until the rig has settled (see :meth:`wait`) and returns
+        its Status instead. ``received_ns``: when the target arrived (time.monotonic_ns), for
+        latency figures. ValueError for a malformed target (nothing moves); RigFault after a fault."""
         q = orientation(quat=quat, euler=euler, seq=seq, hpr=hpr, look_at=look_at, matrix=matrix, degrees=degrees)
         w = None if omega is None else numbers(omega, (3,), "omega")
         self._check()
         seq_no = self._slot.put("hold", q, w, received_ns)
         return self._wait_if(wait, seq_no, timeout, "point")
 
-    def rate(self, omega, degrees: bool = False, *, received_ns: int | None = None) -> None:
+    def rate(self, omega, degrees: bool = False, *, received_ns: int | None = None) -> int:
         """Turn the payload at angular velocity ``omega`` (3,) [rad/s, or deg/s if ``degrees``], in
         the base frame (x forward, y left, z up), as far as the joints allow. Repeat it at least
-        every ``control.command_timeout_s`` or the rig stops. ValueError / RigFault as point."""
+        every ``control.command_timeout_s`` or the rig stops. Returns the target's sequence number;
+        ValueError / RigFault as point."""
         w = angular_velocity(omega, degrees)
         self._check()
-        self._slot.put("rate", omega=w, received_ns=received_ns)
+        return self._slot.put("rate", omega=w, received_ns=received_ns)
 
-    def home(self, *, wait: bool = False, timeout: float | None = None) -> Status | None:
-        """Move every joint to 0 (inside its limits) and hold there."""
+    def home(self, *, wait: bool = False, timeout: float | None = None) -> Status | int:
+        """Move every joint to 0 (inside its limits) and hold there. Returns as point."""
         self._check()
         return self._wait_if(wait, self._slot.put("home"), timeout, "home")
 
-    def retract(self, *, wait: bool = False, timeout: float | None = None) -> Status | None:
+    def retract(self, *, wait: bool = False, timeout: float | None = None) -> Status | int:
         """Park at the config's ``control.retract_pose_deg`` (or stop where it is) and turn torque
-        off; the next target turns it on again (the servos first hold where they hang)."""
+        off; the next target turns it on again (the servos first hold where they hang). Returns as
+        point."""
         self._check()
         return self._wait_if(wait, self._slot.put("retract"), timeout, "retract")
 
-    def stop(self, *, wait: bool = False, timeout: float | None = None) -> Status | None:
-        """Stop moving (jerk-limited, inside the limits) and hold where it stops."""
+    def stop(self, *, wait: bool = False, timeout: float | None = None) -> Status | int:
+        """Stop moving (jerk-limited, inside the limits) and hold where it stops. Returns as point."""
         self._check()
         return self._wait_if(wait, self._slot.put("stop"), timeout, "stop")
 
@@ -255,7 +258,7 @@ class RigController:
     def _wait_if(self, wait: bool, seq: int, timeout, what: str):
         if not isinstance(wait, bool):
             raise ValueError(f"{what}: wait must be true or false, got {wait!r}")
-        return self._wait(seq, timeout, what) if wait else None
+        return self._wait(seq, timeout, what) if wait else seq
 
     def _reached(self, st: Status, seq: int) -> bool:
         if st.target_seq < seq:

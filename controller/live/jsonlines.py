@@ -15,7 +15,8 @@ Commands (one object per line; "id" is optional on any of them and echoed in the
     {"cmd": "subscribe", "rate_hz": 20}                          then {"event": "status", "status": {...}}
     {"cmd": "unsubscribe"}                                       lines at rate_hz until the client leaves
 
-Replies: ``{"ok": true, "cmd": ..., ...}`` or ``{"ok": false, "error": "<one line naming what was
+Replies: ``{"ok": true, "cmd": ..., ...}`` (a target's reply carries its "target_seq":
+the status's "target_seq" reaches it once a goal reflects it) or ``{"ok": false, "error": "<one line naming what was
 wrong>"}``. A fault of the rig is pushed to every client as ``{"event": "fault", "error": ...}``.
 Angles are radians unless "degrees": true; the status object is controller.live.Status.to_dict().
 Blank lines are ignored; a line longer than MAX_LINE_BYTES is refused (and skipped to its end).
@@ -298,16 +299,13 @@ class JsonLinesServer:
         degrees = msg.get("degrees", False)
         if cmd == "point":
             forms = {k: msg[k] for k in ("quat", "euler", "hpr", "look_at", "matrix") if k in msg}
-            c.point(**forms, seq=msg.get("seq"), degrees=degrees, received_ns=received_ns)
-            return {}
+            return {"target_seq": c.point(**forms, seq=msg.get("seq"), degrees=degrees, received_ns=received_ns)}
         if cmd == "rate":
             if "omega" not in msg:
                 raise ValueError("needs omega [x, y, z]")
-            c.rate(msg["omega"], degrees=degrees, received_ns=received_ns)
-            return {}
+            return {"target_seq": c.rate(msg["omega"], degrees=degrees, received_ns=received_ns)}
         if cmd in ("home", "stop", "retract"):
-            getattr(c, cmd)()
-            return {}
+            return {"target_seq": getattr(c, cmd)()}
         if cmd == "status":
             return {"status": c.status().to_dict()}
         if cmd == "subscribe":

@@ -87,7 +87,7 @@ class Status:
             "notes": list(self.notes), "at_limit": list(self.at_limit), "fault_kind": self.fault_kind,
             "hardware_errors": [list(e) for e in self.hardware_errors], "faults": list(self.faults),
             "torque": self.torque, "counters": dict(self.counters), "ticks": self.ticks,
-            "late_ticks": self.late_ticks, "skipped_ticks": self.skipped_ticks,
+            "late_ticks": self.late_ticks, "skipped_ticks": self.skipped_ticks, "target_seq": self.target_seq,
         }
 
 

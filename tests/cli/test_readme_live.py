@@ -52,7 +52,8 @@ def test_the_readme_serve_command_serves_and_stops_on_ctrl_c(project_root, tmp_p
             f = sock.makefile("rwb")
             f.write(b'{"cmd": "point", "hpr": [30, -20, 0], "degrees": true}\n{"cmd": "status"}\n')
             f.flush()
-            assert json.loads(f.readline()) == {"ok": True, "cmd": "point"}
+            reply = json.loads(f.readline())
+            assert reply["ok"] and reply["cmd"] == "point" and reply["target_seq"] >= 1
             assert json.loads(f.readline())["status"]["mode"] == "hold"
         gcs = mavutil.mavlink_connection(f"udpout:127.0.0.1:{udp}", source_system=255, source_component=190)
         gcs.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)

@@ -91,12 +91,13 @@ def test_every_command(served, client):
     for form in ({"quat": [0.9659, 0, 0.2588, 0]}, {"euler": [20, 10, 0], "seq": "ZYX", "degrees": True},
                  {"hpr": [0.3, -0.2, 0]}, {"look_at": [1, -1, -1]}, {"matrix": [[1, 0, 0], [0, 1, 0], [0, 0, 1]]}):
         r = client.reply({"cmd": "point", "id": "p", **form})
-        assert r == {"ok": True, "cmd": "point", "id": "p"}
-        st = wait_until(controller, reached(controller.target_seq), f"point {form}")
+        assert r == {"ok": True, "cmd": "point", "id": "p", "target_seq": controller.target_seq}
+        st = wait_until(controller, reached(r["target_seq"]), f"point {form}")
         assert st.mode == "hold"
     r = client.reply({"cmd": "status", "id": 7})
     assert r["ok"] and r["id"] == 7 and r["status"]["mode"] == "hold" and len(r["status"]["q"]) == 4
-    assert client.reply({"cmd": "rate", "omega": [0, 0, 20], "degrees": True}) == {"ok": True, "cmd": "rate"}
+    r = client.reply({"cmd": "rate", "omega": [0, 0, 20], "degrees": True})
+    assert r["ok"] and r["cmd"] == "rate" and isinstance(r["target_seq"], int)
     wait_until(controller, lambda st: st.mode == "rate" and st.moving, "rate")
     assert client.reply({"cmd": "stop"})["ok"]
     wait_until(controller, lambda st: st.mode == "stopped" and not st.moving, "stop")
