@@ -18,9 +18,10 @@ from controller.cli.output import EXIT_FAULT, EXIT_INTERRUPTED, BadInput
 from controller.cli.runs import command_errors
 from controller.session import check_output_paths
 
-__all__ = ["register", "cmd_serve", "FAULT_REPORT_S"]
+__all__ = ["register", "cmd_serve", "FAULT_REPORT_S", "STOP_WAIT_S"]
 
 FAULT_REPORT_S = 0.3      # after a fault, the endpoints keep serving this long so clients hear it [s]
+STOP_WAIT_S = 30.0        # ... once the safe stop is done (it gives up on a dead bus well before this)
 
 
 def register(sub, parents) -> None:
@@ -124,6 +125,7 @@ def _serve(args, controller, json_server, conn, stop, out) -> int:
                 break
         fault = controller.fault
         if fault:
+            controller.wait_stopped(STOP_WAIT_S)          # the safe stop done: its final status is the fault's
             if json_server is not None:
                 json_server.broadcast({"event": "fault", "error": fault})
             if gimbal is not None:

@@ -195,6 +195,11 @@ class RigController:
         """The one-line reason of the fault that stopped the rig, or None."""
         return self._loop.fault
 
+    def wait_stopped(self, timeout: float | None = None) -> bool:
+        """Block until the control loop has ended (a fault's safe stop done, or closed); True if it
+        has within ``timeout`` [s of wall time]."""
+        return self._loop.finished.wait(timeout)
+
     def subscribe(self, maxsize: int = 8) -> Subscription:
         """A bounded queue of every tick's Status (oldest dropped when full: the loop never waits
         for a reader). Close it when done."""

@@ -132,9 +132,14 @@ def test_a_bus_fault_during_serve_stops_safely_tells_the_clients_and_exits_1(tmp
     rec = tmp_path / "fault.csv"
     backend = start(load_rig(CAMERA), clock="wall", physics="ideal")
     try:
-        serve = Serve("--port", backend.port, "serve", "--listen", "127.0.0.1:0", "--record", str(rec))
+        udp = free_port(socket.SOCK_DGRAM)
+        serve = Serve("--port", backend.port, "serve", "--listen", "127.0.0.1:0", "--mavlink", f"udpin:127.0.0.1:{udp}",
+                      "--record", str(rec))
         try:
-            ends = serve.endpoints(1)
+            ends = serve.endpoints(2)
+            gcs = mavutil.mavlink_connection(f"udpout:127.0.0.1:{udp}", source_system=255, source_component=190)
+            gcs.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+            assert gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=TIMEOUT_S) is not None
             sock, f = json_client(ends["listen"])
             assert ask(f, {"cmd": "subscribe", "rate_hz": 10})["ok"]
             wait_status(f, lambda st: st["ticks"] > 50, "50 ticks")
@@ -149,12 +154,22 @@ def test_a_bus_fault_during_serve_stops_safely_tells_the_clients_and_exits_1(tmp
                     event = msg
             code, err = serve.finish()
             sock.close()
+            comms = mavutil.mavlink.GIMBAL_DEVICE_ERROR_FLAGS_COMMS_ERROR
+            told = None
+            while told is None:                                 # what the ground station heard, in order
+                m = gcs.recv_match(type="GIMBAL_DEVICE_ATTITUDE_STATUS", blocking=True, timeout=1.0)
+                if m is None:
+                    break
+                if m.failure_flags & comms:
+                    told = m
+            gcs.close()
         finally:
             if serve.proc.poll() is None:
                 serve.proc.kill()
     finally:
         backend.close()
     assert event is not None and "servo 2" in event["error"]
+    assert told is not None                                     # the MAVLink status said COMMS_ERROR
     assert code == 1, err
     lines = [ln for ln in err.splitlines() if ln.strip()]
     assert len(lines) == 1 and "servo 2" in lines[0] and lines[0].endswith("stopped safely"), err
