@@ -139,24 +139,28 @@ def _serve(args, controller, json_server, conn, stop, out) -> int:
         elif conn is not None:
             conn.close()
         final = controller.close()
-    return _finish(args, final, fault, out)
+    return _finish(args, final, fault, controller.fault_kind, controller.stopped_safely, out)
 
 
-def _finish(args, final, fault, out) -> int:
-    figures = {"exit_reason": "fault" if fault else "interrupted",
-               "ticks": final.ticks if final else 0, "late_ticks": final.late_ticks if final else 0,
-               "skipped_ticks": final.skipped_ticks if final else 0,
+def _finish(args, final, fault, kind, safe, out) -> int:
+    """The run's figures (human, or one JSON object: exit_reason as `gimbal` commands give it, and
+    "fault" on a fault), the one line on stderr, the exit status."""
+    reason = ("fault" if kind in ("", "internal") else kind) if fault else "interrupted"
+    figures = {"exit_reason": reason, "ticks": final.ticks if final else 0,
+               "late_ticks": final.late_ticks if final else 0, "skipped_ticks": final.skipped_ticks if final else 0,
                "counters": dict(final.counters) if final else {}}
     if args.record:
         figures["recording"] = str(args.record)
     if fault:
-        figures["error"] = fault
+        figures["fault"] = fault
+    figures["stopped_safely"] = safe
     human = (f"served {figures['ticks']} ticks ({figures['late_ticks']} late, {figures['skipped_ticks']} skipped)"
              + (f"; bad or ignored messages: {figures['counters']}" if figures["counters"] else "")
              + (f"\n  recording: {args.record}" if args.record else ""))
     out.result(figures, human)
+    stop = "stopped safely" if safe else "no safe stop could be sent: the servos keep their last goal"
     if fault:
-        out.error(f"{fault}; stopped safely")
+        out.error(f"{fault}; {stop}")
         return EXIT_FAULT
-    out.error("stopped by Ctrl-C; stopped safely")
+    out.error(f"stopped by Ctrl-C; {stop}")
     return EXIT_INTERRUPTED

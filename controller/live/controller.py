@@ -123,7 +123,7 @@ class RigController:
             try:
                 rig.enable()
             except BusError as exc:
-                raise EnableError(f"configuring the servos: {exc}") from None
+                raise EnableError(f"configuring the servos: {exc}", exc) from None
             return cls(session, session.cfg, start, clock=clock, recorder=recorder, on_plan=on_plan)
         except BaseException:
             if recorder is not None:
@@ -194,6 +194,17 @@ class RigController:
     def fault(self) -> str | None:
         """The one-line reason of the fault that stopped the rig, or None."""
         return self._loop.fault
+
+    @property
+    def stopped_safely(self) -> bool:
+        """False when a safe stop could not send its goals (the bus took none: the servos keep
+        their last goal), True otherwise."""
+        return self._loop.stopped_safely
+
+    @property
+    def fault_kind(self) -> str:
+        """What stopped the rig (see Status.fault_kind), "" while nothing has."""
+        return self._loop.fault_kind
 
     def wait_stopped(self, timeout: float | None = None) -> bool:
         """Block until the control loop has ended (a fault's safe stop done, or closed); True if it

@@ -156,6 +156,7 @@ class LiveLoop:
         self.counters = counters
         self.fault: str | None = None
         self.fault_kind = ""
+        self.stopped_safely = True        # False once a safe stop could not send its goals
         self.finished = threading.Event()
         self.k = 0
         self.ticks = self.late_ticks = self.skipped_ticks = 0
@@ -523,6 +524,7 @@ class LiveLoop:
             ramp, ramp_dot = np.vstack((state.theta, ramp)), np.vstack((state.theta_dot, ramp_dot))
             goals = np.clip(ramp + self.feedforward_s * ramp_dot, self.limits.low, self.limits.high)
             failures = 0
+            reading = True
             for j in range(len(ramp)):
                 slot_t = t0 + (k + j) * self.period
                 if self.clock.now() < slot_t:
@@ -534,11 +536,13 @@ class LiveLoop:
                     failures += 1
                     if failures >= STOP_MAX_BUS_FAILURES:
                         break
-                try:
-                    fb = self.rig.read(allow_alert=True)
-                    self._report(slot_t, "stop", ramp[j], fb, False)
-                except BusError:
-                    pass                   # keep decelerating even if feedback fails
+                if reading:
+                    try:
+                        fb = self.rig.read(allow_alert=True)
+                        self._report(slot_t, "stop", ramp[j], fb, False)
+                    except BusError:
+                        reading = False    # keep decelerating without feedback (each failed read costs a timeout)
+            self.stopped_safely = failures == 0    # else the bus took no last goal: the servos keep their last
             if self.cfg.torque_off_on_stop:
                 try:
                     self.rig.torque(False)

@@ -200,7 +200,8 @@ _HARDWARE = {
 _LIMIT = {"roll": F.GIMBAL_DEVICE_ERROR_FLAGS_AT_ROLL_LIMIT, "pitch": F.GIMBAL_DEVICE_ERROR_FLAGS_AT_PITCH_LIMIT,
           "yaw": F.GIMBAL_DEVICE_ERROR_FLAGS_AT_YAW_LIMIT}
 _FAULT = {"servo_error": 0, "timeout": F.GIMBAL_DEVICE_ERROR_FLAGS_COMMS_ERROR,
-          "bus_error": F.GIMBAL_DEVICE_ERROR_FLAGS_COMMS_ERROR, "internal": F.GIMBAL_DEVICE_ERROR_FLAGS_SOFTWARE_ERROR}
+          "bus_error": F.GIMBAL_DEVICE_ERROR_FLAGS_COMMS_ERROR, "port_lost": F.GIMBAL_DEVICE_ERROR_FLAGS_COMMS_ERROR,
+          "port_unavailable": F.GIMBAL_DEVICE_ERROR_FLAGS_COMMS_ERROR, "internal": F.GIMBAL_DEVICE_ERROR_FLAGS_SOFTWARE_ERROR}
 
 
 def failure_flags(status, axes: tuple[str | None, ...], no_manager: bool) -> int:

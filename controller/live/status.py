@@ -40,8 +40,8 @@ class Status:
     per kind ({"json_bad_lines": 2, ...}); ticks / late_ticks / skipped_ticks of the loop;
     target_seq: the last target reflected in a goal (1, 2, ...; 0 before the first) and
     target_latency_s: from that target's arrival to its first goal write (monotonic clock);
-    fault_kind: what stopped the rig ("servo_error", "timeout", "bus_error", "internal"; "" if
-    nothing did).
+    fault_kind: what stopped the rig (controller.stream.EXIT_REASONS' "servo_error", "timeout",
+    "bus_error", "port_lost", or "internal"; "" if nothing did).
     """
 
     t: float

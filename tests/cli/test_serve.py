@@ -219,3 +219,17 @@ def test_bad_options_exit_2_before_anything_reaches_a_servo(emulated, capsys, ar
     lines = [ln for ln in err.splitlines() if ln.strip()]
     assert code == 2 and len(lines) == 1 and needle in lines[0], err
     assert _untouched(emulated)
+
+
+@pytest.mark.parametrize("fault, reason, safe", [("unplug@1", "port_lost", False), ("overload:2@1", "servo_error", True)])
+def test_a_simulated_fault_ends_serve_with_its_reason(fault, reason, safe, capsys):
+    code = main(["--sim-fault", fault, "--json", "serve", "--listen", "127.0.0.1:0"])
+    cap = capsys.readouterr()
+    assert code == 1
+    out = cap.out.strip().splitlines()
+    assert out[0].startswith("listen 127.0.0.1:")
+    last = json.loads(out[-1])
+    assert last["exit_reason"] == reason and last["stopped_safely"] is safe and last["fault"]
+    lines = [ln for ln in cap.err.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("gimbal: ")
+    assert ("no safe stop could be sent" in lines[0]) is not safe
