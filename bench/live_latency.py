@@ -28,7 +28,8 @@ sys.path.insert(0, str(ROOT))
 from controller.config import load_rig  # noqa: E402
 from controller.live import RigController  # noqa: E402
 from controller.live.jsonlines import JsonLinesServer  # noqa: E402
-from controller.live.mavlink import MavlinkGimbal, open_connection  # noqa: E402
+from controller.live.mavlink import MavlinkGimbal  # noqa: E402
+from controller.live.mavlink_link import open_connection  # noqa: E402
 from pymavlink import mavutil  # noqa: E402  (after controller.live.mavlink: MAVLink 2)
 
 CAMERA = ROOT / "config" / "camera_gimbal.toml"

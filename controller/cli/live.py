@@ -49,7 +49,7 @@ def register(sub, parents) -> None:
 def _endpoints(args):
     """The JSON-lines address (or None) and the MAVLink check, before anything is opened."""
     from controller.live.jsonlines import DEFAULT_HOST, DEFAULT_PORT, parse_listen
-    from controller.live.mavlink import MavlinkError, check_status_rate
+    from controller.live.mavlink_link import MavlinkError, check_status_rate
 
     if args.clock == "virtual":
         raise BadInput("serve: runs on the wall clock (drop --clock virtual)")
@@ -67,7 +67,7 @@ def _endpoints(args):
 def cmd_serve(args, cfg, out) -> int:
     from controller.live import RigController
     from controller.live.jsonlines import JsonLinesServer
-    from controller.live.mavlink import MavlinkError, open_connection
+    from controller.live.mavlink_link import MavlinkError, open_connection
 
     address = _endpoints(args)
     with command_errors(cfg.bus.port):

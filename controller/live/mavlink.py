@@ -1,7 +1,7 @@
 """A live rig as a MAVLink Gimbal Protocol v2 gimbal device (and its own minimal gimbal manager,
 for a ground station without an autopilot), over any pymavlink connection: UDP, TCP or serial.
 
-    conn = open_connection("udpin:127.0.0.1:14560")          # component 154 of system 1
+    conn = open_connection("udpin:127.0.0.1:14560")   # controller.live.mavlink_link; component 154 of system 1
     gimbal = MavlinkGimbal(controller, conn)
     gimbal.start() ... gimbal.close()
 
@@ -50,101 +50,28 @@ mavlink_not_in_control, mavlink_earth_frame_stale, mavlink_send_errors, mavlink_
 from __future__ import annotations
 
 import math
-import os
 import threading
 import time
 
 import numpy as np
 
-os.environ["MAVLINK20"] = "1"          # before mavutil is imported: gimbal v2 messages exist only in MAVLink 2
-from pymavlink import mavutil  # noqa: E402
+from controller.live import mavlink_frames as fr
+from controller.live.controller import RigFault
+from controller.live.mavlink_link import DEFAULT_STATUS_RATE_HZ, M, check_status_rate, quat_field, rate_fields
+from controller.rotation import (euler_from_quat, matrix_from_quat, quat_conjugate, quat_from_euler, quat_multiply,
+                                 rotvec_from_quat)
 
-from controller.live import mavlink_frames as fr  # noqa: E402
-from controller.live.controller import RigFault  # noqa: E402
-from controller.rotation import (euler_from_quat, matrix_from_quat, quat_conjugate, quat_from_euler,  # noqa: E402
-                                 quat_multiply, rotvec_from_quat)
+__all__ = ["MavlinkGimbal", "VEHICLE_STALE_S", "HEARTBEAT_HZ", "MANAGER_STATUS_HZ"]
 
-if mavutil.mavlink.WIRE_PROTOCOL_VERSION != "2.0":       # mavutil was imported earlier, for MAVLink 1
-    mavutil.set_dialect(mavutil.current_dialect)
-M = mavutil.mavlink
-
-__all__ = ["MavlinkGimbal", "MavlinkError", "open_connection", "check_status_rate", "DEFAULT_SYSID", "DEFAULT_COMPID",
-           "DEFAULT_STATUS_RATE_HZ", "VEHICLE_STALE_S"]
-
-DEFAULT_SYSID = 1
-DEFAULT_COMPID = M.MAV_COMP_ID_GIMBAL          # 154
-DEFAULT_STATUS_RATE_HZ = 10.0
 HEARTBEAT_HZ = 1.0
 MANAGER_STATUS_HZ = 5.0
 VEHICLE_STALE_S = 1.0          # AUTOPILOT_STATE_FOR_GIMBAL_DEVICE older than this is stale
-QUAT_NORM_TOLERANCE = 0.1      # a quaternion whose norm is off 1 by more is malformed
 FIRMWARE_VERSION = (0, 1, 0)   # major, minor, patch of this package (GIMBAL_DEVICE_INFORMATION)
-_URL_PREFIXES = ("udpin:", "udpout:", "udp:", "udpbcast:", "tcp:", "tcpin:")
-
-
-class MavlinkError(ValueError):
-    """A MAVLink endpoint that cannot be used (bad connection string, cannot open); one line."""
-
-
-def open_connection(url: str, sysid: int = DEFAULT_SYSID, compid: int = DEFAULT_COMPID):
-    """The pymavlink connection of ``url`` ("udpin:127.0.0.1:14560", "tcp:host:5760",
-    "/dev/ttyACM0,115200") speaking as (sysid, compid). MavlinkError naming what is wrong."""
-    if not isinstance(url, str) or not url.strip():
-        raise MavlinkError("--mavlink: expected a connection string such as udpin:127.0.0.1:14560")
-    for name, value in (("sysid", sysid), ("compid", compid)):
-        if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= 255:
-            raise MavlinkError(f"--{name}: must be an integer 1..255, got {value!r}")
-    device, baud = url.strip(), 115200
-    if device.startswith(_URL_PREFIXES):
-        host, _, port = device.split(":", 1)[1].rpartition(":")
-        if not host or not port.isdigit() or not 0 < int(port) <= 65535:
-            raise MavlinkError(f"--mavlink {url}: expected {device.split(':', 1)[0]}:HOST:PORT")
-    elif device.startswith("/dev/") or device.upper().startswith("COM"):
-        if "," in device:
-            device, _, baud_s = device.partition(",")
-            if not baud_s.isdigit() or int(baud_s) <= 0:
-                raise MavlinkError(f"--mavlink {url}: the baud rate after ',' must be a positive integer")
-            baud = int(baud_s)
-    else:
-        raise MavlinkError(f"--mavlink {url}: not a connection string (udpin:HOST:PORT, udpout:HOST:PORT, "
-                           "tcp:HOST:PORT, tcpin:HOST:PORT or a serial device such as /dev/ttyACM0,115200)")
-    try:
-        return mavutil.mavlink_connection(device, baud=baud, source_system=sysid, source_component=compid,
-                                          autoreconnect=device.startswith("tcp:"))
-    except Exception as exc:   # pymavlink raises OSError, serial.SerialException and others
-        raise MavlinkError(f"--mavlink {url}: cannot open ({exc})") from None
-
-
-def _quat(values) -> tuple[np.ndarray | None, bool]:
-    """(unit quaternion or None when not given, malformed?) of a MAVLink q field."""
-    q = np.array(values, dtype=float)
-    if q.shape != (4,) or np.any(np.isinf(q)):
-        return None, True
-    if np.any(np.isnan(q)):
-        return None, False                      # NaN = not given (any component, as ArduPilot/PX4 test)
-    n = float(np.linalg.norm(q))
-    if abs(n - 1.0) > QUAT_NORM_TOLERANCE:
-        return None, True
-    return q / n, False
-
-
-def _rates(values) -> tuple[np.ndarray, bool]:
-    """(rates (3,) with NaN = not given, malformed?)."""
-    r = np.array(values, dtype=float)
-    return r, bool(np.any(np.isinf(r)))
-
-
-def check_status_rate(status_rate_hz) -> float:
-    """The GIMBAL_DEVICE_ATTITUDE_STATUS rate [Hz], (0, 100]; MavlinkError otherwise."""
-    rate = float(status_rate_hz)
-    if not (math.isfinite(rate) and 0.0 < rate <= 100.0):
-        raise MavlinkError(f"--status-rate: must be in (0, 100] Hz, got {status_rate_hz!r}")
-    return rate
 
 
 class MavlinkGimbal:
     """The MAVLink side of a RigController on an open pymavlink connection ``conn`` (see
-    :func:`open_connection`, whose sysid/compid it speaks as; see the module docstring).
+    controller.live.mavlink_link.open_connection, whose sysid/compid it speaks as; see the module docstring).
     ``start()`` serves on a thread; ``close()`` stops it and closes the connection."""
 
     def __init__(self, controller, conn, status_rate_hz: float = DEFAULT_STATUS_RATE_HZ, manager: bool = True):
@@ -282,7 +209,7 @@ class MavlinkGimbal:
         return self.vehicle_q
 
     def _autopilot_state(self, msg, received_ns: int) -> None:
-        q, bad = _quat(msg.q)
+        q, bad = quat_field(msg.q)
         if bad or q is None:
             self._malformed()
             return
@@ -303,8 +230,8 @@ class MavlinkGimbal:
 
     # ---- setpoints -----------------------------------------------------------------------------
     def _device_set_attitude(self, msg, received_ns: int) -> None:
-        q, bad_q = _quat(msg.q)
-        rates, bad_r = _rates((msg.angular_velocity_x, msg.angular_velocity_y, msg.angular_velocity_z))
+        q, bad_q = quat_field(msg.q)
+        rates, bad_r = rate_fields((msg.angular_velocity_x, msg.angular_velocity_y, msg.angular_velocity_z))
         if bad_q or bad_r:
             self._malformed()
             return
@@ -324,8 +251,8 @@ class MavlinkGimbal:
     def _manager_set_attitude(self, msg, received_ns: int) -> None:
         if not self._manager_ok(msg):
             return
-        q, bad_q = _quat(msg.q)
-        rates, bad_r = _rates((msg.angular_velocity_x, msg.angular_velocity_y, msg.angular_velocity_z))
+        q, bad_q = quat_field(msg.q)
+        rates, bad_r = rate_fields((msg.angular_velocity_x, msg.angular_velocity_y, msg.angular_velocity_z))
         if bad_q or bad_r:
             self._malformed()
             return

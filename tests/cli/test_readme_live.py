@@ -14,7 +14,7 @@ import sys
 
 import pytest
 
-from controller.live.mavlink import DEFAULT_COMPID      # (first: MAVLink 2 for pymavlink's mavutil)
+from controller.live.mavlink_link import DEFAULT_COMPID      # (first: MAVLink 2 for pymavlink's mavutil)
 from pymavlink import mavutil
 
 TIMEOUT_S = 60.0

@@ -17,7 +17,7 @@ import pytest
 
 from controller.cli import main
 from controller.config import load_rig
-from controller.live.mavlink import DEFAULT_COMPID      # (imported first: MAVLink 2 for pymavlink's mavutil)
+from controller.live.mavlink_link import DEFAULT_COMPID      # (imported first: MAVLink 2 for pymavlink's mavutil)
 from controller.recording import read_recording
 from pymavlink import mavutil
 from sim.backend import start

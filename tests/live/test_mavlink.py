@@ -13,7 +13,8 @@ import pytest
 
 from controller.live import RigController
 from controller.live import mavlink_frames as fr
-from controller.live.mavlink import MavlinkGimbal, open_connection
+from controller.live.mavlink import MavlinkGimbal
+from controller.live.mavlink_link import open_connection
 from pymavlink import mavutil                       # (after controller.live.mavlink: MAVLink 2)
 from pymavlink.quaternion import Quaternion
 
