@@ -40,7 +40,7 @@ from controller.dynamixel import BusError, BusTimeout, PortError, PortUnavailabl
 from controller.rotation import angle_between, quat_apply, slerp
 
 __all__ = ["Streamer", "Segment", "StreamResult", "MonotonicClock", "LogTarget", "LATE_FRACTION",
-           "EXIT_REASONS", "exit_reason_of", "stop_ramp", "sleep_until", "STOP_MAX_BUS_FAILURES"]
+           "EXIT_REASONS", "exit_reason_of", "STOP_MAX_BUS_FAILURES"]
 
 LATE_FRACTION = 0.25          # a tick starting this fraction of a period after its slot is late
 STOP_DECEL_FRACTION = 0.95    # safe stops decelerate at this fraction of the acceleration limit
@@ -70,25 +70,6 @@ def sleep_until(now, t: float) -> None:
             return
         if remaining > 0.002:
             time.sleep(remaining - 0.001)
-
-
-def stop_ramp(limits, rate_hz: float, theta0, theta_dot0) -> tuple[np.ndarray, np.ndarray]:
-    """(theta (M, 3) [rad], theta_dot (M, 3) [rad/s]), one row per period of ``rate_hz``, that bring
-    each joint from theta0 moving at theta_dot0 [rad/s] to rest at STOP_DECEL_FRACTION of its
-    acceleration limit (``limits``: controller.planner.Limits), clipped to the position limits; the
-    last row is where it holds. The safe stop of every loop that drives the rig."""
-    theta0 = np.asarray(theta0, dtype=float)
-    v0 = np.asarray(theta_dot0, dtype=float)
-    a = STOP_DECEL_FRACTION * limits.acceleration
-    period = 1.0 / rate_hz
-    t_stop = np.abs(v0) / a
-    m = int(math.ceil(float(np.max(t_stop)) * rate_hz)) + 1
-    tau = np.minimum((np.arange(1, m + 1) * period)[:, None], t_stop[None, :])
-    ramp = theta0 + v0 * tau - 0.5 * np.sign(v0) * a * tau ** 2
-    ramp_dot = v0 - np.sign(v0) * a * tau
-    inside = np.clip(ramp, limits.low, limits.high)
-    ramp_dot = np.where(inside == ramp, ramp_dot, 0.0)
-    return inside, ramp_dot
 
 
 class MonotonicClock:
@@ -478,9 +459,20 @@ class Streamer:
 
     # ---- the safe stop ------------------------------------------------------------------------
     def stop_ramp(self, theta0, theta_dot0) -> tuple[np.ndarray, np.ndarray]:
-        """The safe stop from theta0 moving at theta_dot0 at this streamer's rate (see
-        :func:`stop_ramp`)."""
-        return stop_ramp(self.limits, self.rate_hz, theta0, theta_dot0)
+        """(theta (M, 3) [rad], theta_dot (M, 3) [rad/s]), one row per period, that bring each
+        joint from theta0 moving at theta_dot0 [rad/s] to rest at STOP_DECEL_FRACTION of its
+        acceleration limit, clipped to the position limits; the last row is where it holds."""
+        theta0 = np.asarray(theta0, dtype=float)
+        v0 = np.asarray(theta_dot0, dtype=float)
+        a = STOP_DECEL_FRACTION * self.limits.acceleration
+        t_stop = np.abs(v0) / a
+        m = int(math.ceil(float(np.max(t_stop)) * self.rate_hz)) + 1
+        tau = np.minimum((np.arange(1, m + 1) * self.period)[:, None], t_stop[None, :])
+        ramp = theta0 + v0 * tau - 0.5 * np.sign(v0) * a * tau ** 2
+        ramp_dot = v0 - np.sign(v0) * a * tau
+        inside = np.clip(ramp, self.limits.low, self.limits.high)
+        ramp_dot = np.where(inside == ramp, ramp_dot, 0.0)
+        return inside, ramp_dot
 
     def _safe_stop(self, res, rows, t0, k, offset, last_cmd, last_cmd_dot) -> None:
         """Decelerate from the last goal (last_cmd, last_cmd_dot), the desired state ``offset``

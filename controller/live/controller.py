@@ -33,11 +33,10 @@ import numpy as np
 from controller.config import RigConfig, load_rig
 from controller.dynamixel import BusError
 from controller.live.loop import SETTLE_TOLERANCE_DEG, LiveLoop, TargetSlot
-from controller.live.online_standin import OnlinePlanner
 from controller.live.status import Counters, Status, StatusHub, Subscription
 from controller.live.targets import angular_velocity, numbers, orientation
 from controller.planner import Planner
-from controller.recording import Recorder
+from controller.recording import open_recorder
 from controller.rig import RigError
 from controller.session import EnableError, Session, read_start
 from controller.stream import MonotonicClock
@@ -69,7 +68,7 @@ class RigController:
         self._hub = StatusHub()
         self._clock = session.clock if session.clock is not None else MonotonicClock()
         self._slot = TargetSlot(self._clock)
-        online = OnlinePlanner(Planner.from_config(cfg))
+        online = Planner.from_config(cfg).online()
         self._loop = LiveLoop(session.rig, cfg, self._clock, online, self._slot, self._hub,
                               virtual=clock == "virtual", recorder=recorder, on_plan=on_plan,
                               counters=self.counters, start_theta=start_theta)
@@ -91,8 +90,8 @@ class RigController:
         (the servos hold there) and start ticking at ``control.rate_hz``.
 
         ``clock``: "wall" (real time) or "virtual" (simulated rig only; see the module docstring).
-        ``record``: a CSV path for the recording (the columns of controller.recording, as `gimbal
-        replay` writes). ``on_plan(t_s, plan)``: called on the loop thread with every plan it
+        ``record``: a path for the recording, CSV or (ending in .mcap) MCAP, as `gimbal replay`
+        writes them (controller.recording.open_recorder). ``on_plan(t_s, plan)``: called on the loop thread with every plan it
         adopts (its start time [s since open] and the plan), e.g. to check limits.
 
         Raises ConfigError (bad config), ValueError (bad arguments), SessionError (no simulator),
@@ -114,7 +113,7 @@ class RigController:
             raise ValueError("RigController.open: the virtual clock needs the simulated rig (port 'sim')")
         if on_plan is not None and not callable(on_plan):
             raise ValueError("RigController.open: on_plan must be callable")
-        recorder = Recorder(record, cfg.joint_names) if record else None
+        recorder = open_recorder(record, cfg) if record else None
         session = None
         try:
             session = Session(cfg, clock=clock)

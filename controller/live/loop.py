@@ -24,15 +24,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from controller.dynamixel import BusError
-from controller.live.online_standin import JointState
 from controller.live.status import Status
 from controller.live.streaming import TargetStream
-from controller.planner.joint_trajectory import JointTrajectory
-from controller.planner.transitions import ruckig_between
+from controller.planner.online import JointState
 from controller.rotation import angle_between, quat_from_rotvec, quat_multiply
-from controller.stream import LATE_FRACTION, STOP_MAX_BUS_FAILURES, exit_reason_of, stop_ramp
+from controller.stream import LATE_FRACTION, STOP_MAX_BUS_FAILURES, exit_reason_of
 
-__all__ = ["LiveLoop", "TargetSlot", "Target", "JointPlan", "joint_plan", "rotate", "payload_rate", "TARGET_KINDS",
+__all__ = ["LiveLoop", "TargetSlot", "Target", "rotate", "payload_rate", "TARGET_KINDS",
            "SETTLE_TOLERANCE_DEG", "SETTLE_SPEED_DPS", "AT_LIMIT_TOLERANCE_RAD", "RETRACT_SETTLE_S", "INTERCEPT_LEAD_S"]
 
 TARGET_KINDS = ("hold", "rate", "home", "retract", "stop")
@@ -40,7 +38,6 @@ SETTLE_TOLERANCE_DEG = 0.5       # a hold target is reached when the measured at
 SETTLE_SPEED_DPS = 2.0           # ... and no joint turns faster than this [deg/s]
 AT_LIMIT_TOLERANCE_RAD = math.radians(0.5)   # a joint this close to a stop is "at the limit"
 RETRACT_SETTLE_S = 0.3           # retract waits this long at its pose before torque off [s]
-PLAN_RATE_HZ = 1000.0            # joint moves (home, retract) are stored at 1 kHz
 SPIN_S = 0.0003                  # the last this much before a slot is spun, not slept (wake-up precision)
 INTERCEPT_LEAD_S = 0.03          # a moving target is met at most this far ahead of where it was given
 SAME_TARGET_RAD = 1e-9           # a repeated target this close to the held one is a refresh, not a move
@@ -86,34 +83,6 @@ class TargetSlot:
         with self._lock:
             t = self._target
         return t if t is not None and t.seq > seq else None
-
-
-class JointPlan:
-    """A joint trajectory as a plan (the interface of the online planner's plans): joint moves home
-    or to the retract pose. ``target_q`` is the orientation at its end."""
-
-    def __init__(self, traj: JointTrajectory, target_q, notes=()):
-        self.traj = traj
-        self.duration = traj.duration
-        self.end_theta = traj.theta[-1].copy()
-        self.target_q = target_q
-        self.clamped = False
-        self.notes = list(notes)
-
-    def sample(self, t):
-        return self.traj.sample(t)
-
-
-def joint_plan(limits, gimbal, state: JointState, end_theta) -> JointPlan:
-    """Jerk-limited time-optimal joint move from `state` to rest at end_theta (3,) rad."""
-    z = np.zeros(3)
-    end = np.clip(np.asarray(end_theta, dtype=float), limits.low, limits.high)
-    if np.allclose(state.theta, end, atol=1e-12) and not np.any(state.theta_dot) and not np.any(state.theta_ddot):
-        t, th, thd, thdd = np.array([0.0, 1.0 / PLAN_RATE_HZ]), np.stack((end, end)), np.zeros((2, 3)), np.zeros((2, 3))
-    else:
-        t, th, thd, thdd = ruckig_between(limits, state.theta, state.theta_dot, state.theta_ddot, end, z, z, PLAN_RATE_HZ)
-        th[0], th[-1] = state.theta, end
-    return JointPlan(JointTrajectory(t, th, thd, thdd), gimbal.forward(end))
 
 
 def rotate(q, v) -> np.ndarray:
@@ -181,7 +150,7 @@ class LiveLoop:
         self._pending: tuple[int, int] | None = None     # (seq, received_ns) not yet in a goal
         self.target_seq = 0
         self.target_latency_s = math.nan
-        self._set_plan(joint_plan(self.limits, self.gimbal, JointState(theta0, np.zeros(3), np.zeros(3)), theta0), self._t0)
+        self._set_plan(online.to_joints(JointState(theta0, np.zeros(3), np.zeros(3)), theta0), self._t0)
         self.last_status: Status | None = None
 
     # ---- other threads -----------------------------------------------------------------------
@@ -339,9 +308,9 @@ class LiveLoop:
             elif target.kind == "rate":
                 plan = self.online.to_rate(state, target.omega)
             elif target.kind == "home":
-                plan = joint_plan(self.limits, self.gimbal, state, np.zeros(3))
+                plan = self.online.to_joints(state, np.zeros(3))
             elif target.kind == "retract" and self.cfg.retract_pose is not None:
-                plan = joint_plan(self.limits, self.gimbal, state, self.cfg.retract_pose)
+                plan = self.online.to_joints(state, self.cfg.retract_pose)
             else:                          # stop, or retract where it stops
                 plan = self.online.to_rate(state, np.zeros(3))
         except Exception as exc:           # keep the current plan: a bad plan must never move the rig
@@ -445,7 +414,7 @@ class LiveLoop:
             self._fault(str(exc), self.k, exit_reason_of(exc))
             return False
         here = np.clip(fb.theta, self.limits.low, self.limits.high)
-        self._set_plan(joint_plan(self.limits, self.gimbal, JointState(here, np.zeros(3), np.zeros(3)), here), ts)
+        self._set_plan(self.online.to_joints(JointState(here, np.zeros(3), np.zeros(3)), here), ts)
         self.torque_on = True
         return True
 
@@ -453,11 +422,11 @@ class LiveLoop:
     def target_of(self, cmd_theta, ts: float) -> np.ndarray:
         """The orientation being held: the plan's target; a moving target where it is now (until
         it expires); in rate mode the commanded attitude."""
-        q = getattr(self.plan, "target_q", None)
-        if self.mode == "rate" or q is None:
+        q = self.plan.target_q
+        if self.mode == "rate":
             return self.gimbal.forward(cmd_theta)
         moving = self._moving_target
-        if self.mode == "hold" and moving is not None and not getattr(self.plan, "clamped", False):
+        if self.mode == "hold" and moving is not None and not self.plan.clamped:
             q0, omega, t0 = moving
             return quat_multiply(quat_from_rotvec(omega * (ts - t0)), q0)
         return np.asarray(q, dtype=float)
@@ -471,7 +440,7 @@ class LiveLoop:
             a, b = rotate(target_q, self.boresight), rotate(meas_q, self.boresight)
             point = math.acos(max(-1.0, min(1.0, float(np.dot(a, b)))))
         margin = float(self.gimbal.singularity_margin(fb.theta))
-        clamped = bool(getattr(self.plan, "clamped", False))
+        clamped = self.plan.clamped
         if self.recorder is not None:        # a clamped target: the "stop" departure of controller.planner.departures
             self.recorder.write(t=ts - self._t0, phase=phase, late=late, cmd_theta=cmd_theta, meas_theta=fb.theta,
                                 meas_velocity=fb.velocity, current_ma=fb.current_ma, hw_error=fb.hardware_error,
@@ -514,23 +483,27 @@ class LiveLoop:
         self._stop_and_hold(k, "fault")
 
     def _stop_and_hold(self, k: int, final_mode: str) -> None:
-        """Decelerate from the commanded state of slot k at the acceleration limit (as Streamer's
-        safe stop), then torque off if the config says so; publish the final status."""
-        t0 = self._t0
+        """Brake from the commanded state of slot k to rest (the online planner's jerk-limited stop,
+        inside the limits), sending its goals tick by tick even when feedback fails, then torque off
+        if the config says so; publish the final status."""
         fb = None
         if self.torque_on:
-            state = self._state(t0 + k * self.period)
-            ramp, ramp_dot = stop_ramp(self.limits, self.rate_hz, state.theta, state.theta_dot)
-            ramp, ramp_dot = np.vstack((state.theta, ramp)), np.vstack((state.theta_dot, ramp_dot))
-            goals = np.clip(ramp + self.feedforward_s * ramp_dot, self.limits.low, self.limits.high)
+            slot0 = self._t0 + k * self.period
+            state = self._state(slot0)
+            try:
+                self._set_plan(self.online.to_rate(state, np.zeros(3)), slot0)
+                ticks = int(math.ceil(self.plan.duration * self.rate_hz)) + 2   # ending with two at rest
+            except Exception:               # a defect: the servos hold the last goal sent (within a tick of here)
+                self._count("plan_errors")
+                ticks = 0
             failures = 0
             reading = True
-            for j in range(len(ramp)):
-                slot_t = t0 + (k + j) * self.period
+            for j in range(ticks):
+                slot_t = slot0 + j * self.period
                 if self.clock.now() < slot_t:
                     self.clock.sleep_until(slot_t)
                 try:
-                    self.rig.move(goals[min(j + 1, len(goals) - 1)])
+                    self.rig.move(self._goal(slot_t))
                     failures = 0
                 except BusError:
                     failures += 1
@@ -539,9 +512,9 @@ class LiveLoop:
                 if reading:
                     try:
                         fb = self.rig.read(allow_alert=True)
-                        self._report(slot_t, "stop", ramp[j], fb, False)
+                        self._report(slot_t, "stop", self._state(slot_t).theta, fb, False)
                     except BusError:
-                        reading = False    # keep decelerating without feedback (each failed read costs a timeout)
+                        reading = False    # keep braking without feedback (each failed read costs a timeout)
             self.stopped_safely = failures == 0    # else the bus took no last goal: the servos keep their last
             if self.cfg.torque_off_on_stop:
                 try:
@@ -556,3 +529,4 @@ class LiveLoop:
                                          "faults": (self.fault,) if self.fault else (), "torque": self.torque_on,
                                          "fault_kind": self.fault_kind})
             self.hub.publish(self.last_status)
+

@@ -5,6 +5,7 @@ synchronised where that costs nothing, inside every limit, and cheap enough to r
 
     online = planner.online()                          # once per rig
     plan = online.to_orientation(state, target_q)      # each tick the target changes
+    plan = online.to_rate(state, omega)                # a payload rate; online.to_joints(state, theta): home
     theta, theta_dot, theta_ddot = plan.sample(t)      # t s after the re-plan
 
 How it decides (DESIGN.md, "The singularity"):
@@ -68,7 +69,7 @@ class OnlinePlan:
     at `duration`. omega: (3,) rad/s base frame, the payload rate planned (rate target, or the
     arrival rate of an orientation target; zeros otherwise). overshoot: (3,) rad the plan passes
     each joint's stops by because the start state cannot stop in time (zeros normally).
-    kind: "orientation" or "rate". start: the JointState it starts from.
+    kind: "orientation", "rate" or "joints" (to_joints). start: the JointState it starts from.
     """
 
     def __init__(self, profiles: Profiles, pose: Pose, start, trajectory, end_rate, *, kind, end_theta=None,
@@ -234,6 +235,22 @@ class OnlinePlanner:
         return OnlinePlan(self.profiles, self.pose, st, traj, rates, kind="orientation", end_theta=end_theta,
                           clamped=clamped, notes=notes + self._stop_notes(miss), target_q=q, omega=arrival,
                           overshoot=miss)
+
+    def to_joints(self, state, theta) -> OnlinePlan:
+        """Plan from `state` to rest at the joint angles theta (3,) rad, each clipped into its
+        limits (a joint-space target: home, a park pose); synchronised where that costs nothing,
+        kept to the stops as to_orientation. ValueError naming the argument for malformed input."""
+        st = _check_state(state)
+        end = [min(max(x, self._lo[j]), self._hi[j]) for j, x in enumerate(_check_vector(theta, "theta"))]
+        allowed = self._allowed(st)
+        traj, miss = self._final(st, end, _ZERO, [math.inf] * 3, allowed)
+        notes = []
+        if traj is None:  # pragma: no cover - ruckig refused every form of the problem: brake
+            traj = self.profiles.plan(st, st[0], _ZERO, velocity_joints=(0, 1, 2), unsynchronised=(0, 1, 2))
+            miss, end = self._overshoot(traj, allowed, st), list(traj.at_time(traj.duration)[0])
+            notes.append("ruckig could not plan to the joint target: braking to rest")
+        return OnlinePlan(self.profiles, self.pose, st, traj, _ZERO, kind="joints", end_theta=end,
+                          notes=notes + self._stop_notes(miss), overshoot=miss)
 
     def clamp(self, target_q, reference_theta):
         """The reachable orientation closest to target_q (4,), pointing first on a rig with a

@@ -11,8 +11,9 @@ import pytest
 
 from controller.config import load_rig
 from controller.live import RigController, RigFault
+from controller.live.loop import payload_rate
 from controller.recording import read_recording
-from controller.rotation import angle_between, quat_from_euler
+from controller.rotation import angle_between, quat_apply, quat_from_euler
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 CAMERA = os.path.join(ROOT, "config", "camera_gimbal.toml")
@@ -28,6 +29,11 @@ def gimbal(tmp_path):
 def yaw_pitch(yaw_deg, pitch_deg):
     """Base-frame quaternion of a camera turned yaw_deg left and pitch_deg down (FLU base)."""
     return quat_from_euler([yaw_deg, pitch_deg, 0.0], "ZYX", degrees=True)
+
+
+def vector_angle_deg(a, b) -> float:
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    return math.degrees(math.atan2(np.linalg.norm(np.cross(a, b)), float(np.dot(a, b))))
 
 
 @pytest.mark.parametrize("call, needle", [
@@ -75,6 +81,11 @@ def test_a_target_past_a_stop_is_clamped_and_said_so(gimbal):
     assert st.clamped and any("limits" in n for n in st.notes)
     assert st.at_limit == (False, True, False)
     assert math.degrees(st.theta[1]) == pytest.approx(45.0, abs=0.3)
+    bore = gimbal.config.boresight                       # pointing first: the roll about the boresight gave way
+    assert vector_angle_deg(quat_apply(st.requested, bore), quat_apply(st.q, bore)) < 0.5
+    st = gimbal.point(look_at=(1, 0, 2), wait=True, timeout=5)   # 63 deg up: the pitch stop is 45 up
+    assert st.clamped and st.at_limit == (False, False, True)
+    assert vector_angle_deg(quat_apply(st.q, bore), (1, 0, 1)) < 0.5   # as high as it goes
     st = gimbal.point(hpr=(10, 0, 0), degrees=True, wait=True, timeout=5)
     assert not st.clamped and st.at_limit == (False, False, False) and not st.notes
 
@@ -192,11 +203,27 @@ def test_the_same_script_on_the_virtual_clock_gives_the_same_figures(tmp_path):
         assert sa.error_deg == sb.error_deg and sa.t == sb.t
 
 
+def _sampled(plans, start, end):
+    """The commanded joint states of `plans` ((t0, plan) as on_plan saw them) at 1 kHz over
+    [start, end): (t (n,), theta, theta_dot, theta_ddot (n, 3))."""
+    t_all, th, thd, thdd = [], [], [], []
+    for (t0, plan), t1 in zip(plans, [t for t, _ in plans[1:]] + [end]):
+        ts = np.arange(math.ceil(max(t0, start) * 1000 - 1e-9), math.ceil(t1 * 1000 - 1e-9)) / 1000.0
+        for t in ts:
+            p, v, a = plan.sample(t - t0)
+            t_all.append(t), th.append(p), thd.append(v), thdd.append(a)
+    return np.array(t_all), np.array(th), np.array(thd), np.array(thdd)
+
+
 @pytest.mark.parametrize("config", [CAMERA, ATTITUDE])
-def test_retargeting_mid_move_keeps_every_limit_at_1khz(config):
+def test_retargeting_mid_move_keeps_every_limit_at_1khz(config, tmp_path):
+    """Random targets (orientations far apart, rates, stops) every 20-250 ms: the commanded
+    trajectory, sampled at 1 kHz from every plan the loop adopted, keeps every position, rate,
+    acceleration and jerk limit; the recording's commanded and measured angles stay inside too."""
     plans = []
     rng = np.random.default_rng(11)
-    with RigController.open(config, port="sim", clock="virtual", on_plan=lambda t, p: plans.append((t, p))) as g:
+    with RigController.open(config, port="sim", clock="virtual", record=tmp_path / "r.mcap",
+                            on_plan=lambda t, p: plans.append((t, p))) as g:
         limits = g.config.limits
         for _ in range(25):
             kind = rng.choice(["point", "point", "point", "rate", "stop"])
@@ -208,20 +235,47 @@ def test_retargeting_mid_move_keeps_every_limit_at_1khz(config):
                 g.stop()
             g.sleep(float(rng.uniform(0.02, 0.25)))
         end = g.status().t
-    starts = [t for t, _ in plans] + [end]
-    t_all, th, thd, thdd = [], [], [], []
-    for (t0, plan), t1 in zip(plans, starts[1:]):
-        ts = np.arange(math.ceil(t0 * 1000 - 1e-9), math.ceil(t1 * 1000 - 1e-9)) / 1000.0
-        for t in ts:
-            p, v, a = plan.sample(t - t0)
-            t_all.append(t), th.append(p), thd.append(v), thdd.append(a)
-    th, thd, thdd = np.array(th), np.array(thd), np.array(thdd)
+    t_all, th, thd, thdd = _sampled(plans, 0.0, end)
     assert len(th) >= 1000 * (end - 0.01)
     assert np.all(th >= limits.low - 1e-9) and np.all(th <= limits.high + 1e-9)
     assert np.all(np.abs(thd) <= limits.velocity * (1 + 1e-6))
     assert np.all(np.abs(thdd) <= limits.acceleration * (1 + 1e-6))
     jerk = np.abs(np.diff(thdd, axis=0)) / np.diff(t_all)[:, None]
     assert np.all(jerk <= limits.jerk * 1.02), f"jerk use {np.max(jerk / limits.jerk):.3f}"
+    rec = read_recording(tmp_path / "r.mcap")
+    names = g.config.joint_names
+    for which in ("cmd", "meas"):
+        deg = np.column_stack([rec[f"{which}_{n}_deg"] for n in names])
+        assert np.all(deg >= np.degrees(limits.low) - 0.5) and np.all(deg <= np.degrees(limits.high) + 0.5), which
+    assert len(rec["t_s"]) >= g.config.rate_hz * end - 2
+
+
+def test_a_rate_through_the_lock_is_followed_without_a_spike():
+    """The attitude rig 5 deg from its lock, told to pitch through it while yawing: re-planned
+    every tick, the joints stay inside their rate limits, the payload never turns much faster
+    than asked (no spike from the ill-conditioned inverse) and the pitch (pointing) rate is kept."""
+    plans = []
+    with RigController.open(ATTITUDE, port="sim", clock="virtual", on_plan=lambda t, p: plans.append((t, p))) as g:
+        gim, lim = g.config.gimbal, g.config.limits
+        lock = next(x for x in (-gim.alpha, math.pi - gim.alpha, -math.pi - gim.alpha) if lim.low[1] <= x <= lim.high[1])
+        st = g.point(quat=gim.forward([0.3, lock - math.radians(5), 0.2]), wait=True, timeout=5)
+        jac = gim.jacobian(st.theta)
+        omega = 0.6 * jac[:, 1] + 0.3 * jac[:, 0]           # pitch towards and through the lock, and yaw
+        start = g.status().t
+        for _ in range(60):
+            g.rate(omega)
+            g.sleep(0.02)
+        end = g.status().t
+        assert g.status().mode == "rate"
+    t, th, thd, thdd = _sampled([p for p in plans if p[0] >= start - 1e-9], start, end)
+    assert len(t) >= 1000 * (end - start) - 2
+    margin = np.degrees(gim.singularity_margin(th))
+    assert margin.min() < 1.0 and margin[-1] > 20.0          # through the lock and out the other side
+    assert np.all(np.abs(thd) <= lim.velocity * (1 + 1e-6)) and np.all(np.abs(thdd) <= lim.acceleration * (1 + 1e-6))
+    payload = np.array([payload_rate(gim.axes, a, b) for a, b in zip(th, thd)])
+    assert np.max(np.linalg.norm(payload, axis=1)) <= 1.2 * np.linalg.norm(omega)   # (6% over at worst, passing the lock)
+    steady = t >= start + 0.2                                # after the ramp up
+    assert np.all(np.abs(thd[steady, 1] - 0.6) < 0.06)      # the pitch rate held through the lock
 
 
 @pytest.mark.parametrize("config", [CAMERA, ATTITUDE])
@@ -241,4 +295,4 @@ def test_a_50hz_stream_along_a_sine_is_tracked(config):
     rms = math.sqrt(float(np.mean(np.square(errors))))
     print(f"\n{os.path.basename(config)}: 50 Hz targets on a 0.5 Hz +-30 deg sine: RMS error {rms:.2f} deg "
           f"(max {max(errors):.2f} deg)")
-    assert rms < 6.0
+    assert rms < 2.5
