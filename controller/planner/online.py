@@ -243,7 +243,9 @@ class OnlinePlanner:
         st = _check_state(state)
         end = [min(max(x, self._lo[j]), self._hi[j]) for j, x in enumerate(_check_vector(theta, "theta"))]
         allowed = self._allowed(st)
-        traj, miss = self._final(st, end, _ZERO, [math.inf] * 3, allowed)
+        synced = self.profiles.plan(st, end, _ZERO)  # each joint's own time-optimal duration, to judge synchronising by
+        own = list(synced.independent_min_durations) if synced is not None else [math.inf] * 3
+        traj, miss = self._final(st, end, _ZERO, own, allowed)
         notes = []
         if traj is None:  # pragma: no cover - ruckig refused every form of the problem: brake
             traj = self.profiles.plan(st, st[0], _ZERO, velocity_joints=(0, 1, 2), unsynchronised=(0, 1, 2))

@@ -384,6 +384,29 @@ def test_rate_at_the_lock_has_no_spike(project_root):
             _check_rates_follow(rig, online, th, omega, plan.target_theta_dot)
 
 
+def test_a_joint_target_is_reached_at_rest_inside_the_limits(rig, online):
+    """to_joints (home, a park pose): from every kind of state the live loop meets, to rest at the
+    joint target clipped into the limits, every invariant kept, as soon as its slowest joint can."""
+    rng = np.random.default_rng(5)
+    lim = rig.limits
+    lo, hi = np.maximum(lim.low, -2 * np.pi), np.minimum(lim.high, 2 * np.pi)
+    for i in range(300):
+        kind, state, _, _ = _draw_case(rng, rig, online)
+        goal = rng.uniform(lo - 0.5, hi + 0.5)                  # some beyond a stop
+        plan = online.to_joints(state, goal)
+        label = f"case {i} ({kind}) to joints {goal.tolist()}"
+        check_plan(rig, plan, state, label=label)
+        want = np.clip(goal, lim.low, lim.high)
+        th, thd, _ = plan.sample(plan.duration + 1.0)
+        assert plan.kind == "joints" and not plan.clamped, label
+        assert np.allclose(th, want, atol=1e-9) and np.array_equal(plan.end_theta, want) and not thd.any(), label
+        if not plan.overshoot.any():
+            own = max(_own_time(rig, j, state, want[j]) for j in range(3))
+            assert plan.duration <= own + 1e-9, (label, plan.duration, own)
+    with pytest.raises(ValueError, match="theta"):
+        online.to_joints(JointState(np.zeros(3), np.zeros(3), np.zeros(3)), [0.0, float("nan"), 0.0])
+
+
 def test_rate_towards_a_stop_brakes_to_rest_at_it(project_root):
     rig = load_rig(project_root / "config/camera_gimbal.toml")
     online = Planner.from_config(rig).online()
