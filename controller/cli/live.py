@@ -36,8 +36,8 @@ def register(sub, parents) -> None:
     p.add_argument("--listen", nargs="?", const=f"{DEFAULT_HOST}:{DEFAULT_PORT}", default=None, metavar="HOST:PORT",
                    help=f"JSON lines over TCP on this address (default {DEFAULT_HOST}:{DEFAULT_PORT}; "
                         "the default endpoint when --mavlink is not given)")
-    p.add_argument("--record", default=None, metavar="OUT.csv",
-                   help="record every tick to this file (CSV, or MCAP for a name ending in .mcap)")
+    p.add_argument("--record", default=None, metavar="OUT.csv|OUT.mcap",
+                   help="record every tick: CSV, or MCAP (.mcap) with Foxglove schemas")
     p.add_argument("--sysid", type=int, default=1, help="MAVLink system id (default 1)")
     p.add_argument("--compid", type=int, default=154, help="MAVLink component id (default 154, MAV_COMP_ID_GIMBAL)")
     p.add_argument("--status-rate", type=float, default=10.0, metavar="HZ",

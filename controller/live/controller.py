@@ -90,8 +90,8 @@ class RigController:
         (the servos hold there) and start ticking at ``control.rate_hz``.
 
         ``clock``: "wall" (real time) or "virtual" (simulated rig only; see the module docstring).
-        ``record``: a path for the recording, CSV or (ending in .mcap) MCAP, as `gimbal replay`
-        writes them (controller.recording.open_recorder). ``on_plan(t_s, plan)``: called on the loop thread with every plan it
+        ``record``: a .csv or .mcap path for the recording (the columns of controller.recording, as `gimbal
+        replay` writes). ``on_plan(t_s, plan)``: called on the loop thread with every plan it
         adopts (its start time [s since open] and the plan), e.g. to check limits.
 
         Raises ConfigError (bad config), ValueError (bad arguments), SessionError (no simulator),

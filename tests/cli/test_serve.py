@@ -206,6 +206,7 @@ def _busy_port():
     (["--status-rate", "0"], "--status-rate"),
     (["--clock", "virtual"], "wall clock"),
     (["--record", "/proc/self/nope/rec.csv"], "--record"),
+    (["--record", "out/serve.txt"], ".csv or .mcap"),
     (["--listen", "127.0.0.1:{busy}"], "cannot listen"),
 ])
 def test_bad_options_exit_2_before_anything_reaches_a_servo(emulated, capsys, args, needle):
