@@ -349,3 +349,27 @@ def test_a_locked_yaw_written_in_the_vehicle_frame_is_held_in_the_earth_frame(de
     st = settle(controller, "held against the turn", each=vehicle, done=lambda st: abs(math.degrees(st.theta[0]) - 30) < 0.5,
                 new=False)
     assert math.degrees(st.theta[2]) == pytest.approx(10.0, abs=0.5)
+
+
+def test_a_device_on_tcp_talks_to_a_ground_station_listening_for_it(controller):
+    """`--mavlink tcp:HOST:PORT`: the device connects out to a TCP server (a ground station or an
+    autopilot's MAVLink port): its heartbeat arrives and an attitude set over TCP is reached."""
+    port = free_udp_port()                                    # (a free port number on 127.0.0.1)
+    gcs = mavutil.mavlink_connection(f"tcpin:127.0.0.1:{port}", source_system=255, source_component=190)
+    gimbal = MavlinkGimbal(controller, open_connection(f"tcp:127.0.0.1:{port}"))
+    gimbal.start()
+    try:
+        deadline = time.monotonic() + TIMEOUT_S
+        hb = None
+        while hb is None and time.monotonic() < deadline:
+            m = gcs.recv_match(blocking=True, timeout=0.1)
+            if m is not None and m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 154:
+                hb = m
+        assert hb is not None and hb.type == M.MAV_TYPE_GIMBAL
+        q = mavq(0, -20, 25)                                     # 20 deg down, 25 deg right
+        send = lambda: gcs.mav.gimbal_device_set_attitude_send(1, 154, LOCK_VEHICLE, q, NAN, NAN, NAN)
+        st = settle(controller, "pitch -20 yaw 25 over TCP", each=send, since=controller.target_seq)
+        assert np.degrees(st.theta) == pytest.approx([-25, 0, 20], abs=0.5)
+    finally:
+        gimbal.close()
+        gcs.close()
