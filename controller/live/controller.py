@@ -28,8 +28,6 @@ import threading
 import time
 from pathlib import Path
 
-import numpy as np
-
 from controller.config import RigConfig, load_rig
 from controller.dynamixel import BusError
 from controller.live.loop import SETTLE_TOLERANCE_DEG, LiveLoop, TargetSlot

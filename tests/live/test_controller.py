@@ -9,7 +9,6 @@ import os
 import numpy as np
 import pytest
 
-from controller.config import load_rig
 from controller.live import RigController, RigFault
 from controller.live.loop import payload_rate
 from controller.recording import read_recording
