@@ -451,8 +451,12 @@ class LiveLoop:
         speed = float(np.max(np.abs(fb.velocity))) if np.all(np.isfinite(fb.velocity)) else 0.0
         moving = bool(running or math.degrees(speed) > SETTLE_SPEED_DPS)
         low, high = self.limits.low, self.limits.high
-        near = (fb.theta <= low + AT_LIMIT_TOLERANCE_RAD) | (fb.theta >= high - AT_LIMIT_TOLERANCE_RAD)
-        at_limit = tuple(bool(clamped and n) for n in near)
+        at_low, at_high = fb.theta <= low + AT_LIMIT_TOLERANCE_RAD, fb.theta >= high - AT_LIMIT_TOLERANCE_RAD
+        if self.mode == "rate":             # held at a stop the rate target turns the joint into
+            pushed = self.plan.target_theta_dot
+            at_limit = tuple(bool((at_low[j] and pushed[j] < 0.0) or (at_high[j] and pushed[j] > 0.0)) for j in range(3))
+        else:
+            at_limit = tuple(bool(clamped and (at_low[j] or at_high[j])) for j in range(3))
         errors = fb.hardware_errors()
         hw = tuple(tuple(errors.get(j, ())) for j in range(3))
         status = Status(

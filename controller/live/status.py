@@ -35,7 +35,7 @@ class Status:
     margin_deg: singularity margin of the measured joints; moving: a plan is still running or a
     joint still turns; clamped: the target was outside what the limits allow; notes: one-line
     reasons (clamping, expiry); at_limit (3,) bool: a joint held at a position limit by a clamped
-    target; hardware_errors: per joint, the servo's hardware error names; faults: one-line fault
+    target, or by a rate target turning it into that limit; hardware_errors: per joint, the servo's hardware error names; faults: one-line fault
     reasons (a fault ends the control); torque: torque is on; counters: bad or ignored messages
     per kind ({"json_bad_lines": 2, ...}); ticks / late_ticks / skipped_ticks of the loop;
     target_seq: the last target reflected in a goal (1, 2, ...; 0 before the first) and

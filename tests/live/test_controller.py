@@ -110,6 +110,20 @@ def test_a_rate_turns_the_payload_at_that_rate_and_expires_without_a_refresh(gim
     assert np.max(np.abs(np.degrees(c.omega))) < 0.5
 
 
+def test_a_rate_into_a_stop_brakes_to_rest_at_it_and_says_so(gimbal):
+    for _ in range(25):                     # roll right at 60 deg/s for 2.5 s: the roll stop (45) comes first
+        gimbal.rate((60, 0, 0), degrees=True)
+        gimbal.sleep(0.1)
+    st = gimbal.status()
+    assert st.mode == "rate" and st.at_limit == (False, True, False)
+    assert math.degrees(st.theta_cmd[1]) == pytest.approx(45.0, abs=1e-6)   # at rest exactly on the stop
+    assert math.degrees(abs(st.theta[1])) <= 45.0 + 0.5
+    gimbal.rate((-60, 0, 0), degrees=True)  # back the other way: off the stop at once
+    gimbal.sleep(0.1)
+    st = gimbal.status()
+    assert st.at_limit == (False, False, False) and math.degrees(st.theta_cmd[1]) < 45.0
+
+
 def test_a_stream_of_targets_that_stops_comes_to_rest_at_its_last_target(gimbal):
     sub = gimbal.subscribe(maxsize=10_000)
     for k in range(50):                                  # a target moving at 50 deg/s, streamed at 50 Hz
