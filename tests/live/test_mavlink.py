@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 import os
+import select
 import socket
 import time
 
@@ -373,3 +374,40 @@ def test_a_device_on_tcp_talks_to_a_ground_station_listening_for_it(controller):
     finally:
         gimbal.close()
         gcs.close()
+
+
+def test_a_device_on_a_serial_line(controller):
+    """`--mavlink /dev/ttyX,115200`: the device on a serial line (a pty standing in for a USB
+    telemetry radio or an autopilot's serial port): its heartbeat goes out, an attitude set comes
+    in and is reached."""
+    master, slave = os.openpty()
+
+    class Line:                                              # the ground station's end of the line
+        def write(self, data):
+            os.write(master, data)
+
+    gcs = M.MAVLink(Line(), srcSystem=255, srcComponent=190)
+    gcs.robust_parsing = True
+    gimbal = MavlinkGimbal(controller, open_connection(f"{os.ttyname(slave)},115200"))
+    gimbal.start()
+    try:
+        deadline = time.monotonic() + TIMEOUT_S
+        hb = None
+        while hb is None and time.monotonic() < deadline:
+            if select.select([master], [], [], 0.1)[0]:
+                for m in gcs.parse_buffer(os.read(master, 4096)) or []:
+                    if m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 154:
+                        hb = m
+        assert hb is not None and hb.type == M.MAV_TYPE_GIMBAL
+        q = mavq(0, -35, -15)                                    # 35 deg down, 15 deg left
+
+        def send():                                          # (reading what the device sends, so the line never fills)
+            while select.select([master], [], [], 0)[0]:
+                os.read(master, 4096)
+            gcs.gimbal_device_set_attitude_send(1, 154, LOCK_VEHICLE, q, NAN, NAN, NAN)
+        st = settle(controller, "pitch -35 yaw -15 over a serial line", each=send, since=controller.target_seq)
+        assert np.degrees(st.theta) == pytest.approx([15, 0, 35], abs=0.5)
+    finally:
+        gimbal.close()
+        os.close(master)
+        os.close(slave)
