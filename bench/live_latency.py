@@ -6,7 +6,9 @@ The camera gimbal runs on the emulator in its own process (MuJoCo physics, as `p
 sim.emulator`), like a real bus; the controller, the JSON server and the MAVLink device run here.
 Targets are distinct (a small random walk) and come about every 20 ms (jittered), so each is
 reflected before the next. Goal: p99 <= one control tick + 1 ms. The baseline printed beside it is
-the wait for the next tick alone (a target arriving uniformly within a tick waits up to a tick).
+the wait for the next tick alone (a target arriving uniformly within a tick waits up to a tick):
+what a loop that sent goals only at its ticks would cost at the least; the live loop sends the goal
+of a target planned between ticks at once.
 Usage: .venv/bin/python bench/live_latency.py [--targets N]
 """
 from __future__ import annotations

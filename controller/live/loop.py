@@ -8,7 +8,8 @@ goal of tick k is the plan at t_k + lead (half a period: it is held until the ne
 servos' velocity lead, and the commanded state of tick k is the plan at t_k; a new plan starts at
 a slot from the commanded state there (position, velocity, acceleration), so motion stays
 continuous whatever arrives. On the wall clock a target that arrives between ticks is planned at
-once for the next slot, so the next goal already reflects it. On the virtual clock the loop runs
+once for the next slot and that slot's goal is sent at once (and again at the slot), so the servos
+start on it without waiting for the tick. On the virtual clock the loop runs
 only the ticks it is granted (:meth:`LiveLoop.advance`), so a script's targets land on the same
 ticks every run (deterministic figures).
 
@@ -221,6 +222,7 @@ class LiveLoop:
         while True:
             if self.slot.newer(self._seen_seq) is not None:
                 self._adopt(slot_t)
+                self._write_ahead(slot_t)
             remaining = slot_t - self.clock.now()
             if remaining <= 0.0:
                 return
@@ -247,10 +249,7 @@ class LiveLoop:
             except BusError as exc:
                 self._fault(str(exc), self.k, exit_reason_of(exc))
                 return False
-            if self._pending is not None:
-                seq, ns = self._pending
-                self.target_seq, self.target_latency_s = max(self.target_seq, seq), (time.monotonic_ns() - ns) * 1e-9
-                self._pending = None
+            self._reflected()
         try:
             fb = self.rig.read()
         except BusError as exc:
@@ -260,6 +259,25 @@ class LiveLoop:
         self.late_ticks += int(late)
         self._report(ts, self.mode, state.theta, fb, late)
         return True
+
+    def _write_ahead(self, slot_t: float) -> None:
+        """A target planned between ticks (wall clock): send the coming slot's goal now, so the
+        servos start on it up to a tick sooner (the slot sends the same goal again). A failed
+        write is left to the slot's own write, which stops safely if the bus is gone."""
+        if self._pending is None or not self.torque_on:
+            return
+        try:
+            self.rig.move(self._goal(slot_t))
+        except BusError:
+            return
+        self._reflected()
+
+    def _reflected(self) -> None:
+        """A goal reflecting the pending target went out: its sequence number and latency."""
+        if self._pending is not None:
+            seq, ns = self._pending
+            self.target_seq, self.target_latency_s = max(self.target_seq, seq), (time.monotonic_ns() - ns) * 1e-9
+            self._pending = None
 
     def _state(self, ts: float) -> JointState:
         th, thd, thdd = self.plan.sample(ts - self.plan_t0)
