@@ -40,7 +40,7 @@ from controller.dynamixel import BusError, BusTimeout, PortError, PortUnavailabl
 from controller.rotation import angle_between, quat_apply, slerp
 
 __all__ = ["Streamer", "Segment", "StreamResult", "MonotonicClock", "LogTarget", "LATE_FRACTION",
-           "EXIT_REASONS", "exit_reason_of"]
+           "EXIT_REASONS", "exit_reason_of", "STOP_MAX_BUS_FAILURES"]
 
 LATE_FRACTION = 0.25          # a tick starting this fraction of a period after its slot is late
 STOP_DECEL_FRACTION = 0.95    # safe stops decelerate at this fraction of the acceleration limit
