@@ -44,6 +44,8 @@ def register(sub, parents) -> None:
                    help="GIMBAL_DEVICE_ATTITUDE_STATUS rate (default 10 Hz)")
     p.add_argument("--no-manager", action="store_true",
                    help="MAVLink: be a device only (an autopilot is the gimbal manager)")
+    p.add_argument("--web", default=None, metavar="[HOST:]PORT",
+                   help="also serve the rig's page (3D view, controls, camera) here; host 127.0.0.1 unless given")
     p.set_defaults(handler=cmd_serve)
 
 
@@ -65,12 +67,28 @@ def _endpoints(args):
     return address
 
 
+def _web_address(args):
+    """--web's (host, port), checked free before the rig is opened (BadInput otherwise), or None."""
+    if args.web is None:
+        return None
+    from controller.web import WebError, parse_address
+    from controller.web.page import check_free
+
+    try:
+        address = parse_address(args.web)
+        check_free(*address)
+    except WebError as exc:
+        raise BadInput(str(exc)) from None
+    return address
+
+
 def cmd_serve(args, cfg, out) -> int:
     from controller.live import RigController
     from controller.live.jsonlines import JsonLinesServer
     from controller.live.mavlink_link import MavlinkError, open_connection
 
     address = _endpoints(args)
+    web = _web_address(args)
     with command_errors(cfg.bus.port):
         check_output_paths(cfg, record=args.record)
     stop = threading.Event()
@@ -101,19 +119,24 @@ def cmd_serve(args, cfg, out) -> int:
             if conn is not None:
                 conn.close()
             raise
-        return _serve(args, controller, json_server, conn, stop, out)
+        return _serve(args, controller, json_server, conn, stop, out, web)
     finally:
         for s, handler in old.items():
             signal.signal(s, handler)
 
 
-def _serve(args, controller, json_server, conn, stop, out) -> int:
+def _serve(args, controller, json_server, conn, stop, out, web=None) -> int:
     """Serve until a signal or a fault; report a fault to every client; stop safely."""
     from controller.live.mavlink import MavlinkGimbal
 
     gimbal = None
     fault = None
+    view = None
     try:
+        if web is not None:
+            from controller.web.live import LiveView
+            view = LiveView(controller, *web)
+            print(f"web {view.url}", flush=True)
         if conn is not None:
             gimbal = MavlinkGimbal(controller, conn, status_rate_hz=args.status_rate, manager=not args.no_manager)
             gimbal.start()
@@ -133,6 +156,8 @@ def _serve(args, controller, json_server, conn, stop, out) -> int:
                 gimbal.report_now()
             stop.wait(FAULT_REPORT_S)
     finally:
+        if view is not None:
+            view.close()
         if json_server is not None:
             json_server.close()
         if gimbal is not None:
