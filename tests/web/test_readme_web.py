@@ -34,9 +34,11 @@ def test_the_browser_section_commands_run(browser):
             assert out.returncode == 0, f"{shlex.join(argv)}: {out.stderr}"
             continue
         argv[argv.index("--web") + 1] = "0"
+        if "--listen" in argv:
+            argv[argv.index("--listen") + 1] = "127.0.0.1:0"
         proc = subprocess.Popen(argv, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         try:
-            line = proc.stdout.readline()
+            line = proc.stdout.readline()         # the page's address comes first
             url = re.search(r"http://127\.0\.0\.1:\d+/", line)
             assert url, f"{shlex.join(argv)} printed {line!r}: {proc.stderr.read() if proc.poll() is not None else ''}"
             page = open_page(browser, url.group(0))
