@@ -8,7 +8,10 @@ finished.
 """
 from __future__ import annotations
 
+import signal
+import threading
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -106,13 +109,18 @@ def validate(cases, jobs: int | None = None, scheduler=None, *, thresholds: Thre
         name, workers = engine.name, engine.workers
         runs = engine.run(cases, timeout_s=case_timeout_s, artifacts=out_dir is not None)
         try:
-            for run in runs:
-                result = _judged(run, thresholds)
-                if out_dir is not None:
-                    result.files = write_case_dir(out_dir, result, run.files)
-                finished[run.case.id] = result
-                if on_result is not None:
-                    on_result(result, len(finished), len(cases))
+            with _ctrl_c_while_waiting() as waiting:
+                while True:
+                    with waiting():
+                        run = next(runs, None)
+                    if run is None:
+                        break
+                    result = _judged(run, thresholds)
+                    if out_dir is not None:
+                        result.files = write_case_dir(out_dir, result, run.files)
+                    finished[run.case.id] = result
+                    if on_result is not None:
+                        on_result(result, len(finished), len(cases))
         except KeyboardInterrupt:
             interrupted = True
         finally:
@@ -123,6 +131,38 @@ def validate(cases, jobs: int | None = None, scheduler=None, *, thresholds: Thre
     return Validation([finished[c.id] for c in cases if c.id in finished],
                       [c for c in cases if c.id not in finished], interrupted, thresholds, name, workers,
                       time.monotonic() - t0)
+
+
+@contextmanager
+def _ctrl_c_while_waiting():
+    """Ctrl-C (SIGINT) interrupts only inside ``with waiting():`` (a case running here, or the
+    wait for the next result); one that comes while a finished case is being judged, written and
+    told is held until the next wait, so every case in the results has been told and none told is
+    left out. Off the main thread (no signal handler there) nothing changes."""
+    state = {"waiting": False, "held": False}
+
+    def on_sigint(signum, frame):
+        if state["waiting"]:
+            raise KeyboardInterrupt
+        state["held"] = True
+
+    @contextmanager
+    def waiting():
+        state["waiting"] = True
+        try:
+            if state["held"]:
+                raise KeyboardInterrupt
+            yield
+        finally:
+            state["waiting"] = False
+
+    main = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGINT, on_sigint) if main else None
+    try:
+        yield waiting
+    finally:
+        if main:
+            signal.signal(signal.SIGINT, previous)
 
 
 def _judged(run: CaseRun, thresholds: Thresholds) -> CaseResult:
