@@ -77,19 +77,8 @@ def cmd_point(args, cfg, out) -> int:
     check_reachable(cfg, q)
     if args.duration is not None and (not math.isfinite(args.duration) or args.duration <= 0):
         raise BadInput(f"--duration must be a positive number of seconds, got {args.duration:g}")
-    _outputs(args, cfg)
-    with command_errors(cfg.bus.port):
-        session = Session(cfg, args.clock)
-    try:
-        rig = open_rig(session)
-        start = start_of(rig)
-        traj, report = _plan_move(session.cfg, start, q)
-        traj = _timed(traj, args.duration)
-        progress = Progress(not args.json, "point")
-        res = play_segments(session, [Segment(traj, None, "point")], args, progress, "point", settle_s=POINT_SETTLE_S,
-                            figures=run_figures(cfg, ("point",), [traj], 0, None))
-    finally:
-        videos = session.close()
+    res, traj, videos = _play_move(args, cfg, "point", lambda c, start: _timed(_plan_move(c, start, q)[0], args.duration),
+                                   settle_s=POINT_SETTLE_S)
     extra = {}
     if res.ticks:
         final = float(np.degrees(angle_between(q, res.meas_q[-1])))
@@ -145,17 +134,23 @@ def cmd_plan(args, cfg, out) -> int:
 
 
 def cmd_home(args, cfg, out) -> int:
+    from controller.planner import Planner
+    home = np.clip(np.zeros(3), cfg.limits.low, cfg.limits.high)
+    res, traj, videos = _play_move(args, cfg, "home", lambda c, start: Planner.from_config(c).joint_move(start, home))
+    extra = {"video": (str(videos[0]), f"video: {videos[0]}")} if videos else None
+    return finish_run(cfg, args, res, ("home",), [traj], 0, None, out, "home", extra)
+
+
+def _play_move(args, cfg, name: str, plan, settle_s: float = 0.05):
+    """Open the config's rig, plan a move from where it is (``plan(cfg, start_joints_rad)`` ->
+    JointTrajectory) and play it with the command's outputs; (StreamResult, trajectory, videos)."""
     _outputs(args, cfg)
     with command_errors(cfg.bus.port):
         session = Session(cfg, args.clock)
     try:
-        rig = open_rig(session)
-        start = start_of(rig)
-        home = np.clip(np.zeros(3), cfg.limits.low, cfg.limits.high)
-        from controller.planner import Planner
-        traj = Planner.from_config(cfg).joint_move(start, home)
-        res = play_segments(session, [Segment(traj, None, "home")], args, Progress(not args.json, "home"), "home",
-                            figures=run_figures(cfg, ("home",), [traj], 0, None))
+        traj = plan(session.cfg, start_of(open_rig(session)))
+        res = play_segments(session, [Segment(traj, None, name)], args, Progress(not args.json, name), name,
+                            settle_s=settle_s, figures=run_figures(cfg, (name,), [traj], 0, None))
     finally:
-        session.close()
-    return finish_run(cfg, args, res, ("home",), [traj], 0, None, out, "home")
+        videos = session.close()
+    return res, traj, videos
