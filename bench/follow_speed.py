@@ -2,7 +2,8 @@
 
 For every log in ../shared/data/logs (each format, read by controller.logs.read_attitude_log) and
 the generated 500 Hz hand-held logs of sim.sensor_logs (fast rotations, taps, winding with gaps), on
-both rigs: the log's length, follow()'s CPU time (time.process_time: the machine is shared, wall time
+both rigs: the log's length, follow()'s CPU time (the report's max_exact_speed is searched when
+first read, so "with speed" is follow() plus reading it, what `plan --json` / `replay --json` pay) (time.process_time: the machine is shared, wall time
 is printed too) and the real-time factor (log seconds per CPU second). The baseline, run in the same
 process on the same log: the reference alone (the spline on the control grid, both inverse branches
 tracked), the part every plan of the log needs; the ratio follow / reference says what the rest costs.
@@ -74,13 +75,14 @@ def main() -> int:
         for name, times, quats in cases:
             span = float(times[-1] - times[0])
             c, w, (traj, report) = cpu(lambda: planner.follow(times, quats))
+            cs, _, _ = cpu(lambda: planner.follow(times, quats)[1].max_exact_speed)
             tt, qq = validate_timed_quats(times, quats, "bench")
             base, _, _ = cpu(lambda: grid_reference(rig.gimbal, tt, qq, rig.rate_hz, rig.gap_threshold_s))
             factor = span / c
             if factor < worst[0]:
                 worst = (factor, f"{rig.name} {name}")
             print(f"{rig.name:14s} {name:40s} {times.shape[0]:7d} samples {span:7.1f} s | follow {1e3 * c:8.1f} ms CPU "
-                  f"({1e3 * w:8.1f} ms wall) = {factor:7.0f}x real time | reference {1e3 * base:7.1f} ms, "
+                  f"({1e3 * w:8.1f} ms wall) = {factor:7.0f}x real time | with speed {1e3 * cs:8.1f} ms = {span / cs:6.0f}x | reference {1e3 * base:7.1f} ms, "
                   f"follow/reference {c / base:5.1f} | inexact {100 * report.fraction_inexact:5.1f}%", flush=True)
     print(f"slowest: {worst[0]:.0f}x real time ({worst[1]}); goal >= 1000x")
     if args.profile:

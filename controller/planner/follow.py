@@ -17,7 +17,9 @@ nothing before or after it is ever shifted).
    where a bridge or a stretch does not fit its time.
 6. A lead-in from start_theta at rest (the only time ever added), the report with the departures
    it announces (departures), and the largest playback speed at which the whole log is followed
-   within 0.05 deg (exact_speed).
+   within 0.05 deg (exact_speed). That search re-plans stretches of the log under scaled limits
+   and can cost more than the plan itself, so the report (FollowReport) runs it when its
+   max_exact_speed or its notes are first read (or when it is pickled), once.
 """
 from __future__ import annotations
 
@@ -25,6 +27,8 @@ import numpy as np
 
 from controller.planner.branches import MULTI_TURN_SPAN_RAD, choose_states
 from controller.planner.departures import announce_departures
+from functools import partial
+
 from controller.planner.exact_speed import max_exact_speed
 from controller.planner.feasibility import CODE_NAMES, POSITION, inner_limits, piece_codes
 from controller.planner.joint_trajectory import JointTrajectory, measure
@@ -36,7 +40,7 @@ from controller.planner.smoothing import COUPLE_MARGIN_DEG, lock_side
 from controller.planner.transitions import ruckig_between
 from controller.trajectory import validate_timed_quats
 
-__all__ = ["follow", "joint_reference", "attitude_score", "chord_angle"]
+__all__ = ["follow", "joint_reference", "attitude_score", "chord_angle", "FollowReport"]
 
 STOP_TOL_RAD = 1e-6  # a projected joint this close to a limit is held at that stop
 
@@ -92,6 +96,47 @@ def attitude_score(gimbal, q_ref, boresight):
             cost += float(np.sum(np.radians(pointing_error_deg(q, q_ref[sl], boresight)) ** 2))
         return cost
     return score
+
+
+class FollowReport(PlanReport):
+    """The PlanReport of follow(), whose max_exact_speed (and the note saying what bounds it, in
+    its place among the notes) is computed by `exact_speed` (a callable returning an
+    exact_speed.ExactSpeed) when max_exact_speed or notes is first read, or the report is
+    pickled; after that it is a plain value."""
+
+    def __init__(self, *args, exact_speed=None, speed_note_at: int = 0, **kwargs):
+        self._exact_speed, self._speed_note_at = exact_speed, speed_note_at
+        super().__init__(*args, **kwargs)
+
+    def _resolve(self) -> None:
+        fn = self.__dict__.get("_exact_speed")
+        if fn is not None:
+            self._exact_speed = None
+            speed = fn()
+            self._max_exact_speed = speed.speed
+            self._notes.insert(self._speed_note_at, f"max exact speed {speed.speed:.3f} ({speed.reason})")
+
+    @property
+    def max_exact_speed(self):
+        self._resolve()
+        return self._max_exact_speed
+
+    @max_exact_speed.setter
+    def max_exact_speed(self, value):
+        self._max_exact_speed = value
+
+    @property
+    def notes(self):
+        self._resolve()
+        return self._notes
+
+    @notes.setter
+    def notes(self, value):
+        self._notes = value
+
+    def __getstate__(self):
+        self._resolve()
+        return self.__dict__.copy()
 
 
 def follow(planner, times, quats, start_theta=None, max_speed: float = 1.0):
@@ -167,8 +212,8 @@ def follow(planner, times, quats, start_theta=None, max_speed: float = 1.0):
             notes.append(f"gap {g.t_start:.3f}..{g.t_end:.3f} s bridged inside the gap")
     in_log = ref.valid
     plan_err = float(err_log[in_log].max()) if in_log.any() else 0.0
-    speed = max_exact_speed(planner, ref, th, thd, thdd, code, lock, projected, multi_turn, max_speed, plan_err)
-    notes.append(f"max exact speed {speed.speed:.3f} ({speed.reason})")
+    speed = partial(max_exact_speed, planner, ref, th, thd, thdd, code, lock, projected, multi_turn, max_speed, plan_err)
+    speed_note_at = len(notes)
     # where the log is out of reach the cause is the stop the projection holds a joint at
     at_stop = projected[:, None] & ((th <= limits.low + STOP_TOL_RAD) | (th >= limits.high - STOP_TOL_RAD))
     dep_code = np.where(at_stop, np.int8(POSITION), code).astype(code.dtype)
@@ -177,7 +222,7 @@ def follow(planner, times, quats, start_theta=None, max_speed: float = 1.0):
         bridges=[(n_lead + g.before + 1, n_lead + g.after) for g in ref.gaps], limits=planner.limits,
         changes=[(n_lead + k, dk, branch_changed) for k, branch_changed, dk in changes])
     usage = measure(traj, planner.limits, rate_hz=None)
-    report = PlanReport(
+    report = FollowReport(
         duration=traj.duration,
         orientation_error_deg=err,
         pointing_error_deg=pointing_error_deg(q_out, q_ref, planner.boresight),
@@ -193,7 +238,8 @@ def follow(planner, times, quats, start_theta=None, max_speed: float = 1.0):
         unwinds=unwinds,
         notes=notes,
         exact=np.concatenate((np.ones(n_lead, dtype=bool), exact_log)),
-        max_exact_speed=speed.speed,
         departures=departures,
+        exact_speed=speed,
+        speed_note_at=speed_note_at,
     )
     return traj, report
