@@ -23,12 +23,12 @@ nothing before or after it is ever shifted).
 """
 from __future__ import annotations
 
+from functools import partial
+
 import numpy as np
 
 from controller.planner.branches import MULTI_TURN_SPAN_RAD, choose_states
 from controller.planner.departures import announce_departures
-from functools import partial
-
 from controller.planner.exact_speed import max_exact_speed
 from controller.planner.feasibility import CODE_NAMES, POSITION, inner_limits, piece_codes
 from controller.planner.joint_trajectory import JointTrajectory, measure
@@ -38,6 +38,7 @@ from controller.planner.repair import make_feasible, runs
 from controller.planner.report import BoundWindow, PlanReport, pointing_error_deg
 from controller.planner.smoothing import COUPLE_MARGIN_DEG, lock_side
 from controller.planner.transitions import ruckig_between
+from controller.rotation import quat_apply
 from controller.trajectory import validate_timed_quats
 
 __all__ = ["follow", "joint_reference", "attitude_score", "chord_angle", "FollowReport"]
@@ -86,14 +87,33 @@ def chord_angle(q0, q1):
     return 4.0 * np.arcsin(np.minimum(0.5 * np.sqrt(np.sum(d * d, axis=-1)), 1.0))
 
 
+def _cross(u, v):
+    """u x v for (m, 3) u and (3,) or (m, 3) v: np.cross's arithmetic without its axis handling."""
+    x, y, z = u[:, 0], u[:, 1], u[:, 2]
+    a, b, c = v[..., 0], v[..., 1], v[..., 2]
+    return np.stack((y * c - z * b, z * a - x * c, x * b - y * a), axis=-1)
+
+
+def _turn(q, v):
+    """rotation.quat_apply(q (m, 4), v (3,)) for quaternions already finite and non-zero (the
+    score runs it on every candidate repair): the same arithmetic, without the checks."""
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    u = q[:, 1:]
+    t = 2.0 * _cross(u, v)
+    return v + q[:, :1] * t + _cross(u, t)
+
+
 def attitude_score(gimbal, q_ref, boresight):
     """score(theta (m, 3), slice) -> the sum of squared attitude errors [rad^2] of joints theta against
     q_ref[slice], plus the squared pointing errors of the boresight where the rig has one."""
+    aim_ref = None if boresight is None else quat_apply(q_ref, boresight)  # the log's boresight, once
+
     def score(theta, sl):
         q = gimbal.forward(theta)
         cost = float(np.sum(chord_angle(q, q_ref[sl]) ** 2))
-        if boresight is not None:
-            cost += float(np.sum(np.radians(pointing_error_deg(q, q_ref[sl], boresight)) ** 2))
+        if boresight is not None:  # pointing_error_deg, with the log's side computed once above
+            dot = np.sum(_turn(q, boresight) * aim_ref[sl], axis=-1)
+            cost += float(np.sum(np.radians(np.degrees(np.arccos(np.clip(dot, -1.0, 1.0)))) ** 2))
         return cost
     return score
 

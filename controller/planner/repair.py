@@ -127,30 +127,35 @@ def evaluate_segments(segs, dt):
     cubic from each profile's phases, vectorised; a profile with a brake or acceleration pre-phase
     is sampled with ruckig itself."""
     slow_idx, slow_vals = [], []
-    idx, starts, phases, seg_of, tau = [], [], [], [], []
+    k0s, ns, durs, P, V, A, Jk = [], [], [], [], [], [], []
     for k0, n, traj in segs:
         prof = traj.profiles[0][0]
-        local = np.arange(1, n + 1) * dt
         if prof.brake.duration > 0.0 or prof.accel.duration > 0.0:
+            local = np.arange(1, n + 1) * dt
             slow_idx.append(k0 + np.arange(1, n + 1))
             slow_vals.append(np.array([[x[0] for x in traj.at_time(float(t))] for t in local]))
             continue
         # seven jerk phases, then (past the end) the end state at constant acceleration, as ruckig does
-        starts.append(np.concatenate(([0.0], np.cumsum(prof.t))))
-        phases.append((prof.p, prof.v, prof.a, list(prof.j) + [0.0]))
-        seg_of.append(np.full(n, len(starts) - 1))
-        tau.append(local)
-        idx.append(k0 + np.arange(1, n + 1))
+        k0s.append(k0)
+        ns.append(n)
+        durs.append(prof.t)
+        P.append(prof.p)
+        V.append(prof.v)
+        A.append(prof.a)
+        Jk.append(list(prof.j) + [0.0])
     out_idx, out = [], []
-    if starts:
-        S = np.array(starts)
-        P, V, A, Jk = (np.array([ph[i] for ph in phases]) for i in range(4))
-        seg = np.concatenate(seg_of)
-        tt = np.concatenate(tau)
+    if ns:  # all segments at once: segment of each sample, its time in the segment, its phase
+        counts = np.array(ns, dtype=np.int64)
+        S = np.concatenate((np.zeros((counts.size, 1)), np.cumsum(np.array(durs), axis=1)), axis=1)
+        P, V, A, Jk = (np.array(x) for x in (P, V, A, Jk))
+        seg = np.repeat(np.arange(counts.size), counts)
+        first = np.cumsum(counts) - counts
+        step = np.arange(seg.size) - first[seg] + 1  # 1 .. n within each segment
+        tt = step * dt
         ph = np.clip((tt[:, None] >= S[seg]).sum(axis=1) - 1, 0, 7)
         d = tt - S[seg, ph]
         jk, a0, v0, p0 = Jk[seg, ph], A[seg, ph], V[seg, ph], P[seg, ph]
-        out_idx.append(np.concatenate(idx))
+        out_idx.append(np.array(k0s, dtype=np.int64)[seg] + step)
         out.append(np.stack((p0 + d * (v0 + d * (0.5 * a0 + d * jk / 6.0)), v0 + d * (a0 + 0.5 * d * jk), a0 + d * jk),
                             axis=1))
     if slow_idx:
