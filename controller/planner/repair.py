@@ -415,6 +415,8 @@ def _windows(limits, piece, gap_spans, th, thd, thdd, bad, jump, holdable, ancho
     none = np.zeros(K, dtype=bool)
     units = [([0, 2], coupled)] + [([j], bad[:, j] & ~(coupled if j != 1 else none)) for j in range(3)]
     for cols, mask in units:
+        # where all of `cols` may anchor, over the whole grid (found once; _next_anchor clamps to a piece)
+        ok_all = np.flatnonzero(anchorable[:, cols].all(axis=1))
         for s, e in runs(mask & (piece >= 0)):
             lo, hi = bounds[int(piece[s])]
             e = min(e, hi + 1)
@@ -428,8 +430,7 @@ def _windows(limits, piece, gap_spans, th, thd, thdd, bad, jump, holdable, ancho
                     direct[j].append((a, b))
                 continue
             ga, gb, radius = choose_guide(th[:, cols], s, e - 1, lo, hi, dt, vmax[cols], amax[cols], jmax[cols])
-            ok_idx = np.flatnonzero(anchorable[lo:hi + 1][:, cols].all(axis=1)) + lo
-            ga, gb = _next_anchor(ok_idx, ga, -1, lo, hi), _next_anchor(ok_idx, gb, +1, lo, hi)
+            ga, gb = _next_anchor(ok_all, ga, -1, lo, hi), _next_anchor(ok_all, gb, +1, lo, hi)
             if trajs is not None and score is not None:
                 u0, u1 = min(a, ga), max(b, gb)
                 cand = th[u0:u1 + 1].copy()
@@ -460,10 +461,12 @@ def _windows(limits, piece, gap_spans, th, thd, thdd, bad, jump, holdable, ancho
         # the chain follows the reference through them instead
         spans = sorted([(a, b, False) for a, b in direct[j]] + [(a, b, True) for a, b in gap_spans])
         jumps = []
+        reach = -1  # the furthest end of the spans before k (sorted by start: one sweep, not all pairs)
         for k, (a, b, is_gap) in enumerate(spans):
-            clash = [x for x in spans[:k] + spans[k + 1:] if x[0] <= b and a <= x[1]]
+            clash = reach >= a or (k + 1 < len(spans) and spans[k + 1][0] <= b)
             if is_gap or not clash:
                 jumps.append((a, b))
+            reach = max(reach, b)
         windows = []
         for a, b in sorted([(a, b) for a, b, _ in merged] + [(a, b) for a, b, _ in spans]):
             if windows and a <= windows[-1][1]:
