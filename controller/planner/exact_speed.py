@@ -186,12 +186,15 @@ def _plannable(error, lo: float, hi: float) -> float:
 
 
 def max_exact_speed(planner, ref, th, thd, thdd, code, lock, projected, multi_turn, cap: float = 1.0,
-                    plan_error_deg: float | None = None) -> ExactSpeed:
+                    plan_error_deg: float | None = None, plan_errors_deg=None) -> ExactSpeed:
     """The largest playback speed in [0, cap] (relative to the log's times) at which the plan of the
     reference (GridReference `ref`; th, thd, thdd (K, 3); its feasibility `code`; `projected` (K,)
     samples moved to the nearest reachable attitude) follows the log within EXACT_TOLERANCE_DEG, gaps
     aside (see the module docstring). `plan_error_deg`: the plan's own max error at the log's pace
-    (speed 1), when known. `lock` (K,) and `multi_turn` (3,) bool as in repair.make_feasible."""
+    (speed 1), when known, and `plan_errors_deg` (K,) its error per sample of the grid: where the
+    plan misses by more than the tolerance around a gap, its bridge is taken to miss at the log's pace
+    without re-planning that (often long) slice. `lock` (K,) and `multi_turn` (3,) bool as in
+    repair.make_feasible."""
     tol = SEARCH_FRACTION * EXACT_TOLERANCE_DEG
     names = planner.gimbal.names
     if projected.any():
@@ -211,7 +214,12 @@ def max_exact_speed(planner, ref, th, thd, thdd, code, lock, projected, multi_tu
         def gap_error(speed):  # the whole gap in the slice, however long it is
             return stretch.error(k, speed, stretch.gap_region(g.before, g.after, speed))
         lo_s, hi_s = MIN_SPEED, cap
-        if gap_error(hi_s) <= tol:
+        known_miss = False
+        if cap == 1.0 and plan_errors_deg is not None:  # the plan itself misses here at the log's pace
+            a, b = stretch.gap_region(g.before, g.after, cap)
+            seen = np.where(ref.piece[a:b] >= 0, plan_errors_deg[a:b], 0.0)
+            known_miss = seen.size > 0 and float(seen.max()) > EXACT_TOLERANCE_DEG
+        if not known_miss and gap_error(hi_s) <= tol:
             continue
         lo_s = _plannable(gap_error, lo_s, hi_s)
         if gap_error(lo_s) > tol:

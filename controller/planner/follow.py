@@ -232,7 +232,8 @@ def follow(planner, times, quats, start_theta=None, max_speed: float = 1.0):
             notes.append(f"gap {g.t_start:.3f}..{g.t_end:.3f} s bridged inside the gap")
     in_log = ref.valid
     plan_err = float(err_log[in_log].max()) if in_log.any() else 0.0
-    speed = partial(max_exact_speed, planner, ref, th, thd, thdd, code, lock, projected, multi_turn, max_speed, plan_err)
+    speed = partial(max_exact_speed, planner, ref, th, thd, thdd, code, lock, projected, multi_turn, max_speed, plan_err,
+                    err_log.copy())
     speed_note_at = len(notes)
     # where the log is out of reach the cause is the stop the projection holds a joint at
     at_stop = projected[:, None] & ((th <= limits.low + STOP_TOL_RAD) | (th >= limits.high - STOP_TOL_RAD))
