@@ -16,6 +16,8 @@ checked at 1 kHz, stays inside the full limits; position, velocity and accelerat
 """
 from __future__ import annotations
 
+import bisect
+import itertools
 import math
 from dataclasses import dataclass, field
 
@@ -203,18 +205,38 @@ def _next_anchor(ok_idx, k: int, side: int, lo: int, hi: int) -> int:
     return min(hi, int(ok_idx[i])) if i < ok_idx.size else hi
 
 
-def _waypoint(w: int, h: int, stop: int, jump_after: dict, jumps) -> int:
+class _Jumps:
+    """A joint's jumps [(start, end)] (sorted by start, as _windows makes them) indexed for
+    _waypoint: the first one, in order, that a segment from w to nxt would cut, by bisection
+    instead of a pass over all of them per segment."""
+
+    def __init__(self, jumps):
+        self.jumps = list(jumps)
+        self.starts = [s for s, _ in self.jumps]
+        self.in_order = all(x <= y for x, y in zip(self.starts, self.starts[1:]))
+        self.reach = list(itertools.accumulate((e for _, e in self.jumps), max))  # furthest end so far
+
+    def first_cut(self, w: int, nxt: int):
+        """The first (s, e) with w < s < nxt or s < nxt < e, or None."""
+        if not self.in_order:
+            return next(((s, e) for s, e in self.jumps if w < s < nxt or s < nxt < e), None)
+        i = min(bisect.bisect_right(self.starts, w), bisect.bisect_right(self.reach, nxt))
+        return self.jumps[i] if i < bisect.bisect_left(self.starts, nxt) else None
+
+
+def _waypoint(w: int, h: int, stop: int, jump_after: dict, jumps: _Jumps) -> int:
     """The sample h waypoints after w: CHAIN_STEP samples each, never past `stop` (the window's end,
     or after it the next window's start) and never inside a jump (the first waypoint from a jump's
     start is its end)."""
     if w in jump_after:
         return min(jump_after[w] + (h - 1) * CHAIN_STEP, max(stop, jump_after[w]))
     nxt = min(w + h * CHAIN_STEP, stop)
-    for s, e in jumps:
+    cut = jumps.first_cut(w, nxt)
+    if cut is not None:
+        s, e = cut
         if w < s < nxt:
             return s
-        if s < nxt < e:
-            return e if s <= w else s
+        return e if s <= w else s
     return nxt
 
 
@@ -239,6 +261,7 @@ def chain_joint(limits: Limits, j: int, p_ref, v_ref, a_ref, guide, anchorable, 
     gd_v = np.gradient(guide, dt) if K > 1 else np.zeros(K)
     gd_a = np.gradient(gd_v, dt) if K > 1 else np.zeros(K)
     jump_after = dict(windows.jumps)
+    jumps = _Jumps(windows.jumps)
     planner = _Planner1(vmax, amax, jmax)
     limited = math.isfinite(lo) and hi - lo < 1e6
     wi = 0
@@ -262,7 +285,7 @@ def chain_joint(limits: Limits, j: int, p_ref, v_ref, a_ref, guide, anchorable, 
             p0, v0, a0 = p, v, acc
             stop = end if w < end else (W[wi + 1][0] if wi + 1 < len(W) else K - 1)
             for h in HORIZONS:  # the nearest waypoint it can reach exactly, else the farthest tried
-                nxt = _waypoint(w, h, stop, jump_after, windows.jumps)
+                nxt = _waypoint(w, h, stop, jump_after, jumps)
                 on_ref = nxt >= end
                 src_p, src_v, src_a = (p_ref, v_ref, a_ref) if on_ref else (guide, gd_v, gd_a)
                 tp = min(max(float(src_p[nxt]), lo), hi)
@@ -277,7 +300,7 @@ def chain_joint(limits: Limits, j: int, p_ref, v_ref, a_ref, guide, anchorable, 
             if reached:
                 p, v, acc = tp, tv, ta
             else:  # behind: head for the next waypoint's target as fast as the limits allow, re-plan there
-                nxt = _waypoint(w, 1, stop, jump_after, windows.jumps)
+                nxt = _waypoint(w, 1, stop, jump_after, jumps)
                 on_ref = nxt >= end
                 src_p, src_v, src_a = (p_ref, v_ref, a_ref) if on_ref else (guide, gd_v, gd_a)
                 tp = min(max(float(src_p[nxt]), lo), hi)
