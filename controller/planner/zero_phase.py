@@ -99,10 +99,18 @@ def _dilate(mask, width: int):
     """(n,) bool: mask grown by `width` samples each side."""
     if width <= 0 or not mask.any():
         return mask.copy()
-    c = np.concatenate(([0], np.cumsum(mask.astype(np.int64))))
     n = mask.shape[0]
-    k = np.arange(n)
-    return (c[np.minimum(n, k + width + 1)] - c[np.maximum(0, k - width)]) > 0
+    c = np.zeros(n + 1, dtype=np.int64)
+    np.cumsum(mask, out=c[1:])
+    # set samples in [k - width, k + width] for each k: c[min(n, k + width + 1)] - c[max(0, k - width)],
+    # by slices (no index arrays)
+    upper = np.full(n, c[n])
+    m = max(0, n - width)
+    upper[:m] = c[width + 1:width + 1 + m]
+    lower = np.zeros(n, dtype=np.int64)
+    w = min(width, n)
+    lower[w:] = c[:n - w]
+    return upper - lower > 0
 
 
 class _Levels:
