@@ -35,10 +35,9 @@ from controller.planner.joint_trajectory import JointTrajectory, measure
 from controller.planner.projection import project_into_limits
 from controller.planner.reference import grid_reference, reference_rates
 from controller.planner.repair import make_feasible, runs
-from controller.planner.report import BoundWindow, PlanReport, pointing_error_deg
+from controller.planner.report import BoundWindow, PlanReport
 from controller.planner.smoothing import COUPLE_MARGIN_DEG, lock_side
 from controller.planner.transitions import ruckig_between
-from controller.rotation import quat_apply
 from controller.trajectory import validate_timed_quats
 
 __all__ = ["follow", "joint_reference", "attitude_score", "chord_angle", "FollowReport"]
@@ -103,17 +102,37 @@ def _turn(q, v):
     return v + q[:, :1] * t + _cross(u, t)
 
 
-def attitude_score(gimbal, q_ref, boresight):
+class _Aim:
+    """Where the log points the boresight (3,): q_ref (K, 4) turned, (K, 3), computed when first
+    asked (the repair's score and the report share it; a log the rig follows exactly never scores)."""
+
+    def __init__(self, q_ref, boresight):
+        self.q_ref, self.boresight, self._dirs = q_ref, boresight, None
+
+    def __call__(self):
+        if self._dirs is None:
+            self._dirs = _turn(self.q_ref, self.boresight)
+        return self._dirs
+
+
+def _pointing_deg(q, aim_ref, boresight):
+    """report.pointing_error_deg(q, ref, boresight) (m,) deg, given ref's boresight aim_ref (m, 3)."""
+    dot = np.sum(_turn(q, boresight) * aim_ref, axis=-1)
+    return np.degrees(np.arccos(np.clip(dot, -1.0, 1.0)))
+
+
+def attitude_score(gimbal, q_ref, boresight, aim=None):
     """score(theta (m, 3), slice) -> the sum of squared attitude errors [rad^2] of joints theta against
-    q_ref[slice], plus the squared pointing errors of the boresight where the rig has one."""
-    aim_ref = None if boresight is None else quat_apply(q_ref, boresight)  # the log's boresight, once
+    q_ref[slice], plus the squared pointing errors of the boresight where the rig has one (`aim`: the
+    log's boresight directions, a callable returning (K, 3), made here when None)."""
+    if boresight is not None and aim is None:
+        aim = _Aim(q_ref, boresight)
 
     def score(theta, sl):
         q = gimbal.forward(theta)
         cost = float(np.sum(chord_angle(q, q_ref[sl]) ** 2))
-        if boresight is not None:  # pointing_error_deg, with the log's side computed once above
-            dot = np.sum(_turn(q, boresight) * aim_ref[sl], axis=-1)
-            cost += float(np.sum(np.radians(np.degrees(np.arccos(np.clip(dot, -1.0, 1.0)))) ** 2))
+        if boresight is not None:
+            cost += float(np.sum(np.radians(_pointing_deg(q, aim()[sl], boresight)) ** 2))
         return cost
     return score
 
@@ -177,8 +196,9 @@ def follow(planner, times, quats, start_theta=None, max_speed: float = 1.0):
     lock[~ref.valid] = 0
     multi_turn = (limits.high - limits.low) > MULTI_TURN_SPAN_RAD
     gap_spans = [(g.before, g.after) for g in ref.gaps]
+    aim = None if planner.boresight is None else _Aim(ref.q, planner.boresight)
     rep = make_feasible(limits, ref.piece, gap_spans, th, thd, thdd, code, lock, dt, multi_turn,
-                        attitude_score(gimbal, ref.q, planner.boresight))
+                        attitude_score(gimbal, ref.q, planner.boresight, aim))
     out_p, out_v, out_a, replaced = rep.p, rep.v, rep.a, rep.replaced
     # the trajectory: a lead-in from start_theta at rest, then the log on its own clock
     notes, time_added = [], 0.0
@@ -243,10 +263,14 @@ def follow(planner, times, quats, start_theta=None, max_speed: float = 1.0):
         bridges=[(n_lead + g.before + 1, n_lead + g.after) for g in ref.gaps], limits=planner.limits,
         changes=[(n_lead + k, dk, branch_changed) for k, branch_changed, dk in changes])
     usage = measure(traj, planner.limits, rate_hz=None)
+    pointing = None
+    if aim is not None:  # pointing_error_deg(q_out, q_ref, boresight), the log's side shared with the score
+        b = planner.boresight
+        pointing = _pointing_deg(q_out, np.concatenate((_turn(q_out[:n_lead], b), aim())), b)
     report = FollowReport(
         duration=traj.duration,
         orientation_error_deg=err,
-        pointing_error_deg=pointing_error_deg(q_out, q_ref, planner.boresight),
+        pointing_error_deg=pointing,
         singularity_margin_deg=np.degrees(gimbal.singularity_margin(out_p)),
         velocity_fraction=usage.velocity,
         acceleration_fraction=usage.acceleration,
