@@ -17,9 +17,13 @@ nothing before or after it is ever shifted).
    where a bridge or a stretch does not fit its time.
 6. A lead-in from start_theta at rest (the only time ever added), the report with the departures
    it announces (departures), and the largest playback speed at which the whole log is followed
-   within 0.05 deg (exact_speed).
+   within 0.05 deg (exact_speed). That search re-plans stretches of the log under scaled limits
+   and can cost more than the plan itself, so the report (FollowReport) runs it when its
+   max_exact_speed or its notes are first read (or when it is pickled), once.
 """
 from __future__ import annotations
+
+from functools import partial
 
 import numpy as np
 
@@ -31,12 +35,12 @@ from controller.planner.joint_trajectory import JointTrajectory, measure
 from controller.planner.projection import project_into_limits
 from controller.planner.reference import grid_reference, reference_rates
 from controller.planner.repair import make_feasible, runs
-from controller.planner.report import BoundWindow, PlanReport, pointing_error_deg
+from controller.planner.report import BoundWindow, PlanReport
 from controller.planner.smoothing import COUPLE_MARGIN_DEG, lock_side
 from controller.planner.transitions import ruckig_between
 from controller.trajectory import validate_timed_quats
 
-__all__ = ["follow", "joint_reference", "attitude_score", "chord_angle"]
+__all__ = ["follow", "joint_reference", "attitude_score", "chord_angle", "FollowReport"]
 
 STOP_TOL_RAD = 1e-6  # a projected joint this close to a limit is held at that stop
 
@@ -82,16 +86,96 @@ def chord_angle(q0, q1):
     return 4.0 * np.arcsin(np.minimum(0.5 * np.sqrt(np.sum(d * d, axis=-1)), 1.0))
 
 
-def attitude_score(gimbal, q_ref, boresight):
+def _cross(u, v):
+    """u x v for (m, 3) u and (3,) or (m, 3) v: np.cross's arithmetic without its axis handling."""
+    x, y, z = u[:, 0], u[:, 1], u[:, 2]
+    a, b, c = v[..., 0], v[..., 1], v[..., 2]
+    return np.stack((y * c - z * b, z * a - x * c, x * b - y * a), axis=-1)
+
+
+def _turn(q, v):
+    """rotation.quat_apply(q (m, 4), v (3,)) for quaternions already finite and non-zero (the
+    score runs it on every candidate repair): the same arithmetic, without the checks."""
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    u = q[:, 1:]
+    t = 2.0 * _cross(u, v)
+    return v + q[:, :1] * t + _cross(u, t)
+
+
+class _Aim:
+    """Where the log points the boresight (3,): q_ref (K, 4) turned, (K, 3), computed when first
+    asked (the repair's score and the report share it; a log the rig follows exactly never scores)."""
+
+    def __init__(self, q_ref, boresight):
+        self.q_ref, self.boresight, self._dirs = q_ref, boresight, None
+
+    def __call__(self):
+        if self._dirs is None:
+            self._dirs = _turn(self.q_ref, self.boresight)
+        return self._dirs
+
+
+def _pointing_deg(q, aim_ref, boresight):
+    """report.pointing_error_deg(q, ref, boresight) (m,) deg, given ref's boresight aim_ref (m, 3)."""
+    dot = np.sum(_turn(q, boresight) * aim_ref, axis=-1)
+    return np.degrees(np.arccos(np.clip(dot, -1.0, 1.0)))
+
+
+def attitude_score(gimbal, q_ref, boresight, aim=None):
     """score(theta (m, 3), slice) -> the sum of squared attitude errors [rad^2] of joints theta against
-    q_ref[slice], plus the squared pointing errors of the boresight where the rig has one."""
+    q_ref[slice], plus the squared pointing errors of the boresight where the rig has one (`aim`: the
+    log's boresight directions, a callable returning (K, 3), made here when None)."""
+    if boresight is not None and aim is None:
+        aim = _Aim(q_ref, boresight)
+
     def score(theta, sl):
         q = gimbal.forward(theta)
         cost = float(np.sum(chord_angle(q, q_ref[sl]) ** 2))
         if boresight is not None:
-            cost += float(np.sum(np.radians(pointing_error_deg(q, q_ref[sl], boresight)) ** 2))
+            cost += float(np.sum(np.radians(_pointing_deg(q, aim()[sl], boresight)) ** 2))
         return cost
     return score
+
+
+class FollowReport(PlanReport):
+    """The PlanReport of follow(), whose max_exact_speed (and the note saying what bounds it, in
+    its place among the notes) is computed by `exact_speed` (a callable returning an
+    exact_speed.ExactSpeed) when max_exact_speed or notes is first read, or the report is
+    pickled; after that it is a plain value."""
+
+    def __init__(self, *args, exact_speed=None, speed_note_at: int = 0, **kwargs):
+        self._exact_speed, self._speed_note_at = exact_speed, speed_note_at
+        super().__init__(*args, **kwargs)
+
+    def _resolve(self) -> None:
+        fn = self.__dict__.get("_exact_speed")
+        if fn is not None:
+            self._exact_speed = None
+            speed = fn()
+            self._max_exact_speed = speed.speed
+            self._notes.insert(self._speed_note_at, f"max exact speed {speed.speed:.3f} ({speed.reason})")
+
+    @property
+    def max_exact_speed(self):
+        self._resolve()
+        return self._max_exact_speed
+
+    @max_exact_speed.setter
+    def max_exact_speed(self, value):
+        self._max_exact_speed = value
+
+    @property
+    def notes(self):
+        self._resolve()
+        return self._notes
+
+    @notes.setter
+    def notes(self, value):
+        self._notes = value
+
+    def __getstate__(self):
+        self._resolve()
+        return self.__dict__.copy()
 
 
 def follow(planner, times, quats, start_theta=None, max_speed: float = 1.0):
@@ -112,8 +196,9 @@ def follow(planner, times, quats, start_theta=None, max_speed: float = 1.0):
     lock[~ref.valid] = 0
     multi_turn = (limits.high - limits.low) > MULTI_TURN_SPAN_RAD
     gap_spans = [(g.before, g.after) for g in ref.gaps]
+    aim = None if planner.boresight is None else _Aim(ref.q, planner.boresight)
     rep = make_feasible(limits, ref.piece, gap_spans, th, thd, thdd, code, lock, dt, multi_turn,
-                        attitude_score(gimbal, ref.q, planner.boresight))
+                        attitude_score(gimbal, ref.q, planner.boresight, aim))
     out_p, out_v, out_a, replaced = rep.p, rep.v, rep.a, rep.replaced
     # the trajectory: a lead-in from start_theta at rest, then the log on its own clock
     notes, time_added = [], 0.0
@@ -167,8 +252,9 @@ def follow(planner, times, quats, start_theta=None, max_speed: float = 1.0):
             notes.append(f"gap {g.t_start:.3f}..{g.t_end:.3f} s bridged inside the gap")
     in_log = ref.valid
     plan_err = float(err_log[in_log].max()) if in_log.any() else 0.0
-    speed = max_exact_speed(planner, ref, th, thd, thdd, code, lock, projected, multi_turn, max_speed, plan_err)
-    notes.append(f"max exact speed {speed.speed:.3f} ({speed.reason})")
+    speed = partial(max_exact_speed, planner, ref, th, thd, thdd, code, lock, projected, multi_turn, max_speed, plan_err,
+                    err_log.copy())
+    speed_note_at = len(notes)
     # where the log is out of reach the cause is the stop the projection holds a joint at
     at_stop = projected[:, None] & ((th <= limits.low + STOP_TOL_RAD) | (th >= limits.high - STOP_TOL_RAD))
     dep_code = np.where(at_stop, np.int8(POSITION), code).astype(code.dtype)
@@ -177,10 +263,14 @@ def follow(planner, times, quats, start_theta=None, max_speed: float = 1.0):
         bridges=[(n_lead + g.before + 1, n_lead + g.after) for g in ref.gaps], limits=planner.limits,
         changes=[(n_lead + k, dk, branch_changed) for k, branch_changed, dk in changes])
     usage = measure(traj, planner.limits, rate_hz=None)
-    report = PlanReport(
+    pointing = None
+    if aim is not None:  # pointing_error_deg(q_out, q_ref, boresight), the log's side shared with the score
+        b = planner.boresight
+        pointing = _pointing_deg(q_out, np.concatenate((_turn(q_out[:n_lead], b), aim())), b)
+    report = FollowReport(
         duration=traj.duration,
         orientation_error_deg=err,
-        pointing_error_deg=pointing_error_deg(q_out, q_ref, planner.boresight),
+        pointing_error_deg=pointing,
         singularity_margin_deg=np.degrees(gimbal.singularity_margin(out_p)),
         velocity_fraction=usage.velocity,
         acceleration_fraction=usage.acceleration,
@@ -193,7 +283,8 @@ def follow(planner, times, quats, start_theta=None, max_speed: float = 1.0):
         unwinds=unwinds,
         notes=notes,
         exact=np.concatenate((np.ones(n_lead, dtype=bool), exact_log)),
-        max_exact_speed=speed.speed,
         departures=departures,
+        exact_speed=speed,
+        speed_note_at=speed_note_at,
     )
     return traj, report

@@ -16,6 +16,8 @@ checked at 1 kHz, stays inside the full limits; position, velocity and accelerat
 """
 from __future__ import annotations
 
+import bisect
+import itertools
 import math
 from dataclasses import dataclass, field
 
@@ -127,30 +129,35 @@ def evaluate_segments(segs, dt):
     cubic from each profile's phases, vectorised; a profile with a brake or acceleration pre-phase
     is sampled with ruckig itself."""
     slow_idx, slow_vals = [], []
-    idx, starts, phases, seg_of, tau = [], [], [], [], []
+    k0s, ns, durs, P, V, A, Jk = [], [], [], [], [], [], []
     for k0, n, traj in segs:
         prof = traj.profiles[0][0]
-        local = np.arange(1, n + 1) * dt
         if prof.brake.duration > 0.0 or prof.accel.duration > 0.0:
+            local = np.arange(1, n + 1) * dt
             slow_idx.append(k0 + np.arange(1, n + 1))
             slow_vals.append(np.array([[x[0] for x in traj.at_time(float(t))] for t in local]))
             continue
         # seven jerk phases, then (past the end) the end state at constant acceleration, as ruckig does
-        starts.append(np.concatenate(([0.0], np.cumsum(prof.t))))
-        phases.append((prof.p, prof.v, prof.a, list(prof.j) + [0.0]))
-        seg_of.append(np.full(n, len(starts) - 1))
-        tau.append(local)
-        idx.append(k0 + np.arange(1, n + 1))
+        k0s.append(k0)
+        ns.append(n)
+        durs.append(prof.t)
+        P.append(prof.p)
+        V.append(prof.v)
+        A.append(prof.a)
+        Jk.append(list(prof.j) + [0.0])
     out_idx, out = [], []
-    if starts:
-        S = np.array(starts)
-        P, V, A, Jk = (np.array([ph[i] for ph in phases]) for i in range(4))
-        seg = np.concatenate(seg_of)
-        tt = np.concatenate(tau)
+    if ns:  # all segments at once: segment of each sample, its time in the segment, its phase
+        counts = np.array(ns, dtype=np.int64)
+        S = np.concatenate((np.zeros((counts.size, 1)), np.cumsum(np.array(durs), axis=1)), axis=1)
+        P, V, A, Jk = (np.array(x) for x in (P, V, A, Jk))
+        seg = np.repeat(np.arange(counts.size), counts)
+        first = np.cumsum(counts) - counts
+        step = np.arange(seg.size) - first[seg] + 1  # 1 .. n within each segment
+        tt = step * dt
         ph = np.clip((tt[:, None] >= S[seg]).sum(axis=1) - 1, 0, 7)
         d = tt - S[seg, ph]
         jk, a0, v0, p0 = Jk[seg, ph], A[seg, ph], V[seg, ph], P[seg, ph]
-        out_idx.append(np.concatenate(idx))
+        out_idx.append(np.array(k0s, dtype=np.int64)[seg] + step)
         out.append(np.stack((p0 + d * (v0 + d * (0.5 * a0 + d * jk / 6.0)), v0 + d * (a0 + 0.5 * d * jk), a0 + d * jk),
                             axis=1))
     if slow_idx:
@@ -198,18 +205,38 @@ def _next_anchor(ok_idx, k: int, side: int, lo: int, hi: int) -> int:
     return min(hi, int(ok_idx[i])) if i < ok_idx.size else hi
 
 
-def _waypoint(w: int, h: int, stop: int, jump_after: dict, jumps) -> int:
+class _Jumps:
+    """A joint's jumps [(start, end)] (sorted by start, as _windows makes them) indexed for
+    _waypoint: the first one, in order, that a segment from w to nxt would cut, by bisection
+    instead of a pass over all of them per segment."""
+
+    def __init__(self, jumps):
+        self.jumps = list(jumps)
+        self.starts = [s for s, _ in self.jumps]
+        self.in_order = all(x <= y for x, y in zip(self.starts, self.starts[1:]))
+        self.reach = list(itertools.accumulate((e for _, e in self.jumps), max))  # furthest end so far
+
+    def first_cut(self, w: int, nxt: int):
+        """The first (s, e) with w < s < nxt or s < nxt < e, or None."""
+        if not self.in_order:
+            return next(((s, e) for s, e in self.jumps if w < s < nxt or s < nxt < e), None)
+        i = min(bisect.bisect_right(self.starts, w), bisect.bisect_right(self.reach, nxt))
+        return self.jumps[i] if i < bisect.bisect_left(self.starts, nxt) else None
+
+
+def _waypoint(w: int, h: int, stop: int, jump_after: dict, jumps: _Jumps) -> int:
     """The sample h waypoints after w: CHAIN_STEP samples each, never past `stop` (the window's end,
     or after it the next window's start) and never inside a jump (the first waypoint from a jump's
     start is its end)."""
     if w in jump_after:
         return min(jump_after[w] + (h - 1) * CHAIN_STEP, max(stop, jump_after[w]))
     nxt = min(w + h * CHAIN_STEP, stop)
-    for s, e in jumps:
+    cut = jumps.first_cut(w, nxt)
+    if cut is not None:
+        s, e = cut
         if w < s < nxt:
             return s
-        if s < nxt < e:
-            return e if s <= w else s
+        return e if s <= w else s
     return nxt
 
 
@@ -234,6 +261,7 @@ def chain_joint(limits: Limits, j: int, p_ref, v_ref, a_ref, guide, anchorable, 
     gd_v = np.gradient(guide, dt) if K > 1 else np.zeros(K)
     gd_a = np.gradient(gd_v, dt) if K > 1 else np.zeros(K)
     jump_after = dict(windows.jumps)
+    jumps = _Jumps(windows.jumps)
     planner = _Planner1(vmax, amax, jmax)
     limited = math.isfinite(lo) and hi - lo < 1e6
     wi = 0
@@ -257,7 +285,7 @@ def chain_joint(limits: Limits, j: int, p_ref, v_ref, a_ref, guide, anchorable, 
             p0, v0, a0 = p, v, acc
             stop = end if w < end else (W[wi + 1][0] if wi + 1 < len(W) else K - 1)
             for h in HORIZONS:  # the nearest waypoint it can reach exactly, else the farthest tried
-                nxt = _waypoint(w, h, stop, jump_after, windows.jumps)
+                nxt = _waypoint(w, h, stop, jump_after, jumps)
                 on_ref = nxt >= end
                 src_p, src_v, src_a = (p_ref, v_ref, a_ref) if on_ref else (guide, gd_v, gd_a)
                 tp = min(max(float(src_p[nxt]), lo), hi)
@@ -272,7 +300,7 @@ def chain_joint(limits: Limits, j: int, p_ref, v_ref, a_ref, guide, anchorable, 
             if reached:
                 p, v, acc = tp, tv, ta
             else:  # behind: head for the next waypoint's target as fast as the limits allow, re-plan there
-                nxt = _waypoint(w, 1, stop, jump_after, windows.jumps)
+                nxt = _waypoint(w, 1, stop, jump_after, jumps)
                 on_ref = nxt >= end
                 src_p, src_v, src_a = (p_ref, v_ref, a_ref) if on_ref else (guide, gd_v, gd_a)
                 tp = min(max(float(src_p[nxt]), lo), hi)
@@ -410,6 +438,8 @@ def _windows(limits, piece, gap_spans, th, thd, thdd, bad, jump, holdable, ancho
     none = np.zeros(K, dtype=bool)
     units = [([0, 2], coupled)] + [([j], bad[:, j] & ~(coupled if j != 1 else none)) for j in range(3)]
     for cols, mask in units:
+        # where all of `cols` may anchor, over the whole grid (found once; _next_anchor clamps to a piece)
+        ok_all = np.flatnonzero(anchorable[:, cols].all(axis=1))
         for s, e in runs(mask & (piece >= 0)):
             lo, hi = bounds[int(piece[s])]
             e = min(e, hi + 1)
@@ -423,8 +453,7 @@ def _windows(limits, piece, gap_spans, th, thd, thdd, bad, jump, holdable, ancho
                     direct[j].append((a, b))
                 continue
             ga, gb, radius = choose_guide(th[:, cols], s, e - 1, lo, hi, dt, vmax[cols], amax[cols], jmax[cols])
-            ok_idx = np.flatnonzero(anchorable[lo:hi + 1][:, cols].all(axis=1)) + lo
-            ga, gb = _next_anchor(ok_idx, ga, -1, lo, hi), _next_anchor(ok_idx, gb, +1, lo, hi)
+            ga, gb = _next_anchor(ok_all, ga, -1, lo, hi), _next_anchor(ok_all, gb, +1, lo, hi)
             if trajs is not None and score is not None:
                 u0, u1 = min(a, ga), max(b, gb)
                 cand = th[u0:u1 + 1].copy()
@@ -455,10 +484,12 @@ def _windows(limits, piece, gap_spans, th, thd, thdd, bad, jump, holdable, ancho
         # the chain follows the reference through them instead
         spans = sorted([(a, b, False) for a, b in direct[j]] + [(a, b, True) for a, b in gap_spans])
         jumps = []
+        reach = -1  # the furthest end of the spans before k (sorted by start: one sweep, not all pairs)
         for k, (a, b, is_gap) in enumerate(spans):
-            clash = [x for x in spans[:k] + spans[k + 1:] if x[0] <= b and a <= x[1]]
+            clash = reach >= a or (k + 1 < len(spans) and spans[k + 1][0] <= b)
             if is_gap or not clash:
                 jumps.append((a, b))
+            reach = max(reach, b)
         windows = []
         for a, b in sorted([(a, b) for a, b, _ in merged] + [(a, b) for a, b, _ in spans]):
             if windows and a <= windows[-1][1]:
