@@ -84,6 +84,8 @@ class OnlinePlan:
         self.duration = float(trajectory.duration) if trajectory is not None else 0.0
         end_p = list(end_theta) if end_theta is not None else (list(trajectory.at_time(self.duration)[0]) if trajectory is not None
                                                                else list(start[0]))
+        if self.duration == 0.0 and end_theta is not None:
+            end_theta = end_p = list(start[0])   # already there (to round-off): it ends exactly where it was
         self._end = (end_p, list(end_rate))
         self.end_theta = np.array(end_theta) if end_theta is not None else None
         self.end_theta_dot = np.array(end_rate)

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import ruckig
-from hypothesis import HealthCheck, given, settings, strategies as st
+from hypothesis import HealthCheck, example, given, settings, strategies as st
 from scipy.optimize import linprog
 
 from controller.config import load_rig
@@ -271,6 +271,8 @@ fraction3 = st.lists(st.floats(-1.0, 1.0, allow_nan=False), min_size=3, max_size
 @given(name=st.sampled_from(["camera-gimbal", "attitude-rig"]), where=fraction3, speed=fraction3, accel=fraction3,
        euler=st.lists(st.floats(-3.2, 3.2, allow_nan=False), min_size=3, max_size=3),
        lock=st.sampled_from([None] + list(LOCK_OFFSETS)), arrive=st.booleans())
+@example(name="attitude-rig", where=[0.0, 0.0, -0.9999999999999999], speed=[0.0] * 3, accel=[0.0] * 3, euler=[0.0] * 3,
+         lock=None, arrive=False)  # already there, one ulp from -2 pi: a plan of 0 s
 def test_orientation_replan_properties(name, where, speed, accel, euler, lock, arrive):
     rig, online = _cached(name)
     lim = rig.limits
