@@ -6,21 +6,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from controller.config import load_rig
 from controller.logs import read_attitude_log
-from controller.planner import Planner
 from controller.rotation import angle_between, quat_from_euler
 
 TOL_DEG = 0.05
-
-
-@pytest.fixture(scope="module")
-def rigs(project_root):
-    out = {}
-    for name in ("attitude_rig", "camera_gimbal"):
-        rig = load_rig(project_root / f"config/{name}.toml")
-        out[name] = (rig, Planner.from_config(rig))
-    return out
 
 
 def _max_error(rig, planner, times, quats, speed):

@@ -5,21 +5,10 @@ unwinds. On generated hand-held logs with capture gaps (sim.sensor_logs) and han
 import numpy as np
 import pytest
 
-from controller.config import load_rig
-from controller.planner import Planner
 from controller.planner.joint_trajectory import measure
 from controller.rotation import angle_between, quat_from_euler
 from controller.stream import LogTarget
 from sim.sensor_logs import sensor_log
-
-
-@pytest.fixture(scope="module")
-def rigs(project_root):
-    out = {}
-    for name in ("attitude_rig", "camera_gimbal"):
-        rig = load_rig(project_root / f"config/{name}.toml")
-        out[name] = (rig, Planner.from_config(rig))
-    return out
 
 
 def _within_limits(traj, limits):

@@ -4,25 +4,13 @@ spin, smooth wanderings) at sensor rates of 100-500 Hz are followed within 0.02 
 (the control grid and the 1 kHz interpolation), every sample reported exact: no smoothing and no
 repair runs where nothing needs it."""
 import numpy as np
-import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from controller.config import load_rig
-from controller.planner import Planner
 from controller.planner.joint_trajectory import measure
 from controller.rotation import angle_between, quat_from_euler
 
 EXACT_DEG = 0.02
-
-
-@pytest.fixture(scope="module")
-def rigs(project_root):
-    out = {}
-    for name in ("attitude_rig", "camera_gimbal"):
-        rig = load_rig(project_root / f"config/{name}.toml")
-        out[name] = (rig, Planner.from_config(rig))
-    return out
 
 
 def _smooth_ramp(u):
@@ -127,7 +115,7 @@ def test_smooth_joint_motion_inside_the_limits_is_the_reference(rigs, rate, t0, 
     span = np.minimum(lim.high - lim.low, 2.0)
     amp = np.minimum(amp, span[:, None] / 8)
     gimbal = rig.gimbal
-    centre[1] = 0.0 if rig_name == "attitude_rig" else 0.0  # keep the middle joint far from the lock
+    centre[1] = 0.0  # keep the middle joint far from the lock
     duration = 8.0
 
     def joints(tt):
