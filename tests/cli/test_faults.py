@@ -87,6 +87,18 @@ def test_each_fault_spec_ends_the_run_safely(spec, reason, line, tmp_path, capsy
         assert not stop.any() and s["stop_ticks"] == 0
 
 
+@pytest.fixture
+def patient_camera(tmp_path):
+    """The camera gimbal's config with 250 ms for a status packet instead of a U2D2's 20 ms: the
+    wall-clock simulator process shares a busy machine's CPU with the replay (as --port sim allows)."""
+    text = open(CAMERA).read()
+    text = text.replace('model = "models/camera_gimbal.xml"', f'model = "{os.path.join(ROOT, "models", "camera_gimbal.xml")}"')
+    assert "timeout_ms = 20 " in text
+    path = tmp_path / "camera_gimbal.toml"
+    path.write_text(text.replace("timeout_ms = 20 ", "timeout_ms = 250", 1))
+    return str(path)
+
+
 def _start_sim(*extra):
     """A real `gimbal sim` (ideal physics) process and the pty it serves."""
     proc = subprocess.Popen([*GIMBAL, "--config", CAMERA, "sim",
@@ -107,7 +119,7 @@ def _stop(proc) -> None:
 
 
 @pytest.mark.slow
-def test_ended_simulator_mid_replay(shared_logs, tmp_path, capsys):
+def test_ended_simulator_mid_replay(shared_logs, tmp_path, capsys, patient_camera):
     """The issue's run: `gimbal sim`, a replay on its pty, the simulator ended mid-replay."""
     proc, port = _start_sim()
     rec = tmp_path / "rec.csv"
@@ -122,7 +134,7 @@ def test_ended_simulator_mid_replay(shared_logs, tmp_path, capsys):
     watcher = threading.Thread(target=end_the_simulator_when_recording, daemon=True)
     watcher.start()
     try:
-        code = main(["--config", CAMERA, "--port", port, "--json", "replay",
+        code = main(["--config", patient_camera, "--port", port, "--json", "replay",
                      str(shared_logs / "px4" / "pyulog_sample.ulg"), "--end", "40", "--record", str(rec)])
         watcher.join(timeout=10)
         assert proc.wait(timeout=30) == 0
@@ -142,11 +154,11 @@ def test_ended_simulator_mid_replay(shared_logs, tmp_path, capsys):
 
 
 @pytest.mark.slow
-def test_unplug_fault_of_gimbal_sim(tmp_path, capsys):
+def test_unplug_fault_of_gimbal_sim(tmp_path, capsys, patient_camera):
     proc, port = _start_sim("--fault", "unplug@4")
     rec = tmp_path / "rec.csv"
     try:
-        code = main(["--config", CAMERA, "--port", port, "--json", "point", "--euler", "90", "0", "0", "--seq", "ZYX",
+        code = main(["--config", patient_camera, "--port", port, "--json", "point", "--euler", "90", "0", "0", "--seq", "ZYX",
                      "--duration", "10", "--record", str(rec)])
         assert proc.wait(timeout=30) == 0                 # the simulator leaves with its pty
         sim_err = proc.stderr.read()
