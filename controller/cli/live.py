@@ -52,7 +52,7 @@ def register(sub, parents) -> None:
 def _endpoints(args):
     """The JSON-lines address (or None) and the MAVLink check, before anything is opened."""
     from controller.live.jsonlines import DEFAULT_HOST, DEFAULT_PORT, parse_listen
-    from controller.live.mavlink_link import MavlinkError, check_status_rate
+    from controller.live.mavlink_link import MavlinkError, check_ids, check_status_rate
 
     if args.clock == "virtual":
         raise BadInput("serve: runs on the wall clock (drop --clock virtual)")
@@ -62,6 +62,7 @@ def _endpoints(args):
     try:
         address = parse_listen(listen) if listen is not None else None
         check_status_rate(args.status_rate)
+        check_ids(args.sysid, args.compid)
     except (ValueError, MavlinkError) as exc:
         raise BadInput(str(exc)) from None
     return address

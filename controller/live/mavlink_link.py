@@ -21,7 +21,7 @@ if mavutil.mavlink.WIRE_PROTOCOL_VERSION != "2.0":       # mavutil was imported 
     mavutil.set_dialect(mavutil.current_dialect)
 M = mavutil.mavlink
 
-__all__ = ["M", "MavlinkError", "open_connection", "check_status_rate", "quat_field", "rate_fields", "DEFAULT_SYSID",
+__all__ = ["M", "MavlinkError", "open_connection", "check_status_rate", "check_ids", "quat_field", "rate_fields", "DEFAULT_SYSID",
            "DEFAULT_COMPID", "DEFAULT_STATUS_RATE_HZ", "QUAT_NORM_TOLERANCE"]
 
 DEFAULT_SYSID = 1
@@ -40,9 +40,7 @@ def open_connection(url: str, sysid: int = DEFAULT_SYSID, compid: int = DEFAULT_
     "/dev/ttyACM0,115200") speaking as (sysid, compid). MavlinkError naming what is wrong."""
     if not isinstance(url, str) or not url.strip():
         raise MavlinkError("--mavlink: expected a connection string such as udpin:127.0.0.1:14560")
-    for name, value in (("sysid", sysid), ("compid", compid)):
-        if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= 255:
-            raise MavlinkError(f"--{name}: must be an integer 1..255, got {value!r}")
+    check_ids(sysid, compid)
     device, baud = url.strip(), 115200
     if device.startswith(_URL_PREFIXES):
         host, _, port = device.split(":", 1)[1].rpartition(":")
@@ -81,6 +79,13 @@ def rate_fields(values) -> tuple[np.ndarray, bool]:
     """(rates (3,) with NaN = not given, malformed?)."""
     r = np.array(values, dtype=float)
     return r, bool(np.any(np.isinf(r)))
+
+
+def check_ids(sysid, compid) -> None:
+    """MAVLink system and component ids are 1..255 (0 addresses everyone); MavlinkError otherwise."""
+    for name, value in (("sysid", sysid), ("compid", compid)):
+        if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= 255:
+            raise MavlinkError(f"--{name}: must be an integer 1..255, got {value!r}")
 
 
 def check_status_rate(status_rate_hz) -> float:

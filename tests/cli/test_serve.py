@@ -203,6 +203,7 @@ def _busy_port():
     (["--mavlink", "/dev/nonexistent-gimbal-port,115200"], "cannot open"),
     (["--mavlink", "udpin:127.0.0.1:14999", "--sysid", "0"], "--sysid"),
     (["--mavlink", "udpin:127.0.0.1:14999", "--compid", "300"], "--compid"),
+    (["--sysid", "300"], "--sysid"),                       # checked without --mavlink too
     (["--status-rate", "0"], "--status-rate"),
     (["--clock", "virtual"], "wall clock"),
     (["--record", "/proc/self/nope/rec.csv"], "--record"),
