@@ -131,11 +131,10 @@ def _graph() -> dict[str, set[str]]:
             own = _own(target)
             if own is None:
                 continue
-            # `from package import module` names a module, not the package's __init__ names.
-            subs = [f"{own}.{n}" for n in names if f"{own}.{n}" in ALL]
-            if subs and len(subs) == len(names):
-                graph[module].update(subs)
-            elif own != module:
+            # `from package import module` imports the module, and runs the package's __init__
+            # first: both are dependencies.
+            graph[module].update(f"{own}.{n}" for n in names if f"{own}.{n}" in ALL)
+            if own != module:
                 graph[module].add(own)
     return graph
 

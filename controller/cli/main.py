@@ -23,7 +23,14 @@ import sys
 import traceback
 from pathlib import Path
 
-from controller.cli import bringup, bus, live, motion, replay, simulate, validate, view
+from controller.cli.bringup import register as register_bringup
+from controller.cli.bus import register as register_bus
+from controller.cli.live import register as register_live
+from controller.cli.motion import register as register_motion
+from controller.cli.replay import register as register_replay
+from controller.cli.simulate import register as register_simulate
+from controller.cli.validate import register as register_validate
+from controller.cli.view import register as register_view
 from controller.cli.inputs import resolve_config
 from controller.cli.output import EXIT_BAD_INPUT, EXIT_FAULT, EXIT_INTERRUPTED, EXIT_OK, PROG, BadInput, Fault, Output
 from controller.config import ConfigError, load_rig
@@ -37,8 +44,9 @@ __all__ = ["main", "build_parser", "EXIT_OK", "EXIT_FAULT", "EXIT_BAD_INPUT", "E
 DEFAULT_CONFIG = "config/camera_gimbal.toml"
 # Set to show the Python traceback of an internal error instead of its one-line summary.
 DEBUG_ENV = "GIMBAL_DEBUG"
-# Each group module adds its commands with register(subparsers, parents).
-COMMAND_GROUPS = (motion, replay, bus, simulate, validate, bringup, view, live)
+# Each command group's register(subparsers, parents) adds its commands, in this order.
+COMMAND_GROUPS = (register_motion, register_replay, register_bus, register_simulate, register_validate,
+                  register_bringup, register_view, register_live)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -72,8 +80,8 @@ def build_parser() -> argparse.ArgumentParser:
     common = _Parser(add_help=False)
     _global_options(common, defaults=False)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
-    for group in COMMAND_GROUPS:
-        group.register(sub, [common])
+    for register in COMMAND_GROUPS:
+        register(sub, [common])
     parser.set_defaults(handler=None, command_names=list(sub.choices))
     return parser
 
