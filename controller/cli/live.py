@@ -11,11 +11,8 @@ the rig is opened: bad input exits 2 with nothing sent to a servo.
 """
 from __future__ import annotations
 
-import signal
-import threading
-
 from controller.cli.output import EXIT_FAULT, EXIT_INTERRUPTED, BadInput
-from controller.cli.runs import command_errors
+from controller.cli.runs import command_errors, stop_signals
 from controller.session import check_output_paths
 
 __all__ = ["register", "cmd_serve", "FAULT_REPORT_S", "STOP_WAIT_S"]
@@ -92,14 +89,8 @@ def cmd_serve(args, cfg, out) -> int:
     web = _web_address(args)
     with command_errors(cfg.bus.port):
         check_output_paths(cfg, record=args.record)
-    stop = threading.Event()
-
-    def on_signal(signum, frame):          # Ctrl-C (or SIGTERM) at any point: a safe stop, exit 130
-        stop.set()
-
-    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     json_server = conn = None
-    try:
+    with stop_signals() as stop:           # Ctrl-C (or SIGTERM) at any point: a safe stop, exit 130
         try:
             if address is not None:
                 json_server = JsonLinesServer(None, *address)
@@ -121,9 +112,6 @@ def cmd_serve(args, cfg, out) -> int:
                 conn.close()
             raise
         return _serve(args, controller, json_server, conn, stop, out, web)
-    finally:
-        for s, handler in old.items():
-            signal.signal(s, handler)
 
 
 def _serve(args, controller, json_server, conn, stop, out, web=None) -> int:

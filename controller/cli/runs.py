@@ -3,6 +3,8 @@ two failures (bad input, exit 2; a fault, exit 1), the rig opened and read, segm
 the end of a run (figures, report, the fault line, the exit status)."""
 from __future__ import annotations
 
+import signal
+import threading
 from contextlib import contextmanager
 
 from controller.cli.output import BadInput, Fault, Output, Progress, exit_code
@@ -14,8 +16,29 @@ from controller.rig import GoalOutsideLimits, RigError, ServoMissing
 from controller.session import EnableError, Session, SessionError, play, read_start
 from controller.stream import exit_reason_of
 
-__all__ = ["command_errors", "as_command_error", "bus_fault", "open_rig", "start_of", "play_segments", "run_figures",
+__all__ = ["stop_signals", "command_errors", "as_command_error", "bus_fault", "open_rig", "start_of", "play_segments", "run_figures",
            "finish_run", "print_run", "end_of_run"]
+
+
+@contextmanager
+def stop_signals():
+    """For a command that serves until stopped: inside the block SIGINT (Ctrl-C) and SIGTERM set
+    the yielded threading.Event instead of raising, and its ``signum`` says which came first; the
+    previous handlers come back after it."""
+    stop = threading.Event()
+    stop.signum = None
+
+    def on_signal(signum, frame):
+        if stop.signum is None:
+            stop.signum = signum
+        stop.set()
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield stop
+    finally:
+        for s, handler in old.items():
+            signal.signal(s, handler)
 
 
 def bus_fault(exc: BusError, prefix: str) -> Fault:

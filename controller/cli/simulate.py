@@ -7,13 +7,12 @@ from __future__ import annotations
 
 import importlib.metadata
 import os
-import signal
 import sys
 import threading
 from contextlib import contextmanager
 
 from controller.cli.output import EXIT_OK, BadInput
-from controller.cli.runs import command_errors
+from controller.cli.runs import command_errors, stop_signals
 from controller.session import SessionError, find_simulator
 
 __all__ = ["register", "cmd_sim"]
@@ -59,17 +58,11 @@ def cmd_sim(args, cfg, out) -> int:
     try:
         out.result({"port": backend.port, "config": str(cfg.path), "faults": faults, "exit_reason": "serving"},
                    backend.port)
-        done = threading.Event()
-        old = signal.signal(signal.SIGINT, lambda *a: done.set())
-        old_term = signal.signal(signal.SIGTERM, lambda *a: done.set())
-        try:
+        with stop_signals() as done:
             while not done.wait(0.2):
                 if backend.unplugged:
                     out.error(f"sim: {backend.port} closed (unplug fault); the simulated rig is gone")
                     break
-        finally:
-            signal.signal(signal.SIGINT, old)
-            signal.signal(signal.SIGTERM, old_term)
     finally:
         backend.close()
     return EXIT_OK
@@ -114,21 +107,17 @@ def _cmd_desk(args, cfg, out) -> int:
                         mount_sign=args.mount_sign, seed=args.seed, connect=args.connect or ())
     except ValueError as exc:                 # the desk's DeskError
         raise BadInput(f"sim: {exc}") from None
-    done = threading.Event()              # handlers first: a SIGTERM right after the port still ends cleanly
-    old = signal.signal(signal.SIGINT, lambda *a: done.set())
-    old_term = signal.signal(signal.SIGTERM, lambda *a: done.set())
     try:
-        print("\n".join(backend.status()) + "\n" + backend.help, file=sys.stderr, flush=True)
-        with _linked(args.link, backend.port):
-            out.result({"port": backend.port, "config": str(cfg.path), "desk": backend.status(),
-                        "exit_reason": "serving"}, backend.port)
-            threading.Thread(target=_answer_commands, args=(backend.command,), name="desk-commands",
-                             daemon=True).start()
-            while not done.wait(0.2):
-                pass
+        with stop_signals() as done:      # handlers first: a SIGTERM right after the port still ends cleanly
+            print("\n".join(backend.status()) + "\n" + backend.help, file=sys.stderr, flush=True)
+            with _linked(args.link, backend.port):
+                out.result({"port": backend.port, "config": str(cfg.path), "desk": backend.status(),
+                            "exit_reason": "serving"}, backend.port)
+                threading.Thread(target=_answer_commands, args=(backend.command,), name="desk-commands",
+                                 daemon=True).start()
+                while not done.wait(0.2):
+                    pass
     finally:
-        signal.signal(signal.SIGINT, old)
-        signal.signal(signal.SIGTERM, old_term)
         backend.close()
     return EXIT_OK
 

@@ -3,9 +3,9 @@ slider, the target ghost, the measured rig and the error plot, until Ctrl-C."""
 from __future__ import annotations
 
 import signal
-import threading
 
 from controller.cli.output import EXIT_INTERRUPTED, EXIT_OK, BadInput
+from controller.cli.runs import stop_signals
 
 __all__ = ["register", "cmd_view", "add_web_option"]
 
@@ -35,26 +35,16 @@ def cmd_view(args, cfg, out) -> int:
         raise BadInput(str(exc)) from None
     except OSError as exc:
         raise BadInput(f"{args.recording}: {exc.strerror or exc}") from None
-    done = threading.Event()
-    interrupted = []
-
-    def on_signal(signum, frame):
-        interrupted.append(signum)
-        done.set()
-
-    old_int = signal.signal(signal.SIGINT, on_signal)
-    old_term = signal.signal(signal.SIGTERM, lambda *a: done.set())
     try:
-        if args.play:
-            playback.play()
-        out.result({"url": playback.url, "recording": str(args.recording), "ticks": len(playback.t),
-                    "duration_s": playback.duration, "exit_reason": "serving"},
-                   f"{args.recording}: {len(playback.t)} ticks over {playback.duration:.1f} s at {playback.url} "
-                   "(Ctrl-C to stop)")
-        while not done.wait(0.2):
-            pass
+        with stop_signals() as done:
+            if args.play:
+                playback.play()
+            out.result({"url": playback.url, "recording": str(args.recording), "ticks": len(playback.t),
+                        "duration_s": playback.duration, "exit_reason": "serving"},
+                       f"{args.recording}: {len(playback.t)} ticks over {playback.duration:.1f} s at {playback.url} "
+                       "(Ctrl-C to stop)")
+            while not done.wait(0.2):
+                pass
     finally:
-        signal.signal(signal.SIGINT, old_int)
-        signal.signal(signal.SIGTERM, old_term)
         playback.close()
-    return EXIT_INTERRUPTED if interrupted else EXIT_OK
+    return EXIT_INTERRUPTED if done.signum == signal.SIGINT else EXIT_OK
