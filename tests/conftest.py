@@ -2,14 +2,17 @@
 
 Tests that need the real attitude logs in ../shared/data use `shared_logs`; when the folder is
 missing they skip on a developer's machine but fail in CI (CI=true), so a broken checkout can
-never pass by skipping.
+never pass by skipping. `sdk_port` opens an emulator's pty with the real dynamixel-sdk, patient
+with a busy machine.
 """
 from __future__ import annotations
 
 import os
+from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
+from dynamixel_sdk import PortHandler
 from hypothesis import settings
 
 # No test may fail for being slow (the machines are shared and noisy): hypothesis's per-example
@@ -39,3 +42,29 @@ def shared_logs() -> Path:
 @pytest.fixture(scope="session")
 def project_root() -> Path:
     return PROJECT_ROOT
+
+
+class PatientPortHandler(PortHandler):
+    """dynamixel-sdk's PortHandler, waiting ``patience_ms`` for a status packet instead of its
+    34 ms: the emulator shares a busy machine's CPU with the test (bytes and SDK code unchanged)."""
+
+    patience_ms = 2000.0
+
+    def setPacketTimeout(self, packet_length):  # noqa: N802 (SDK name)
+        self.packet_start_time = self.getCurrentTime()
+        self.packet_timeout = self.tx_time_per_byte * packet_length + self.patience_ms
+
+    @contextmanager
+    def briefly(self, ms: float = 50.0):
+        """For calls that must get no answer: wait ``ms`` only (the next call flushes a late one)."""
+        self.patience_ms = ms
+        try:
+            yield
+        finally:
+            self.patience_ms = PatientPortHandler.patience_ms
+
+
+@pytest.fixture
+def sdk_port():
+    """The PortHandler class to open emulator ports with: ``port = sdk_port(path)``."""
+    return PatientPortHandler

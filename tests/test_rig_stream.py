@@ -10,6 +10,7 @@ import tomllib
 
 import numpy as np
 import pytest
+from dynamixel_sdk import COMM_SUCCESS, PacketHandler
 
 from controller.config import load_rig, rig_from_dict
 from controller.planner import Planner
@@ -264,7 +265,7 @@ def test_servo_hardware_error_stops_the_others_safely(camera, sim_ideal):
     _assert_stop_within_limits(camera, res, streamer)
 
 
-def test_communication_timeout_stops(camera, sim_ideal):
+def test_communication_timeout_stops(camera, sim_ideal, sdk_port):
     def hook(t):
         if abs(t - 0.3) < 1e-9:
             sim_ideal.emulator.silence(1)
@@ -272,10 +273,18 @@ def test_communication_timeout_stops(camera, sim_ideal):
     res, streamer, traj = _run_with_hook(camera, sim_ideal, hook)
     assert res.exit_reason == "timeout" and "servo 1" in res.fault
     assert res.t[-1] < 0.3 + 1e-9
-    # the servos still on the bus stopped: no goal left far from where they are
-    for servo in sim_ideal.servos[1:]:
-        sim_ideal.clock.sleep_until(sim_ideal.clock.now() + 1.0)
-        assert abs(servo.get("Goal Position") - servo.get("Present Position")) <= 2
+    # the servos still on the bus stopped: a second later no goal is far from where they are.
+    # The emulator moves its physics on each packet, so a ping a second on brings Present
+    # Position to then, after every goal the stop wrote (the bytes on the line are in order).
+    sim_ideal.clock.sleep_until(sim_ideal.clock.now() + 1.0)
+    port, ph = sdk_port(sim_ideal.port), PacketHandler(2.0)
+    assert port.openPort() and port.setBaudRate(camera.bus.baudrate)
+    try:
+        for servo in sim_ideal.servos[1:]:
+            assert ph.ping(port, servo.id)[1] == COMM_SUCCESS
+            assert abs(servo.get("Goal Position") - servo.get("Present Position")) <= 2
+    finally:
+        port.closePort()
 
 
 def test_a_lost_port_ends_the_run_at_once_keeping_the_recording(camera, tmp_path):
