@@ -37,6 +37,7 @@ from controller.planner.reference import grid_reference, reference_rates
 from controller.planner.repair import make_feasible, runs
 from controller.planner.report import BoundWindow, PlanReport
 from controller.planner.smoothing import COUPLE_MARGIN_DEG, lock_side
+from controller.planner.threads import one_blas_thread
 from controller.planner.transitions import ruckig_between
 from controller.trajectory import validate_timed_quats
 
@@ -151,7 +152,8 @@ class FollowReport(PlanReport):
         fn = self.__dict__.get("_exact_speed")
         if fn is not None:
             self._exact_speed = None
-            speed = fn()
+            with one_blas_thread():
+                speed = fn()
             self._max_exact_speed = speed.speed
             self._notes.insert(self._speed_note_at, f"max exact speed {speed.speed:.3f} ({speed.reason})")
 

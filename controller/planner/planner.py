@@ -22,6 +22,7 @@ from controller.planner.follow import follow
 from controller.planner.limits import Limits
 from controller.planner.move import plan_move
 from controller.planner.online import OnlinePlanner, retarget
+from controller.planner.threads import one_blas_thread
 from controller.planner.transitions import joint_move
 
 __all__ = ["Planner"]
@@ -97,7 +98,8 @@ class Planner:
         jerk limits (benchmarks). Raises UnreachableError naming the joint and the miss when no
         solution of target_q fits the position limits. See controller.planner.move.
         """
-        return plan_move(self, start_theta, target_q, jerk_limited)
+        with one_blas_thread():
+            return plan_move(self, start_theta, target_q, jerk_limited)
 
     def follow(self, times, quats, start_theta=None, *, max_speed: float = 1.0):
         """Follow a timed orientation sequence (a log) on its own clock at the control rate.
@@ -110,7 +112,8 @@ class Planner:
         """
         if not (isinstance(max_speed, (int, float)) and max_speed > 0 and np.isfinite(max_speed)):
             raise ValueError(f"follow: max_speed must be a positive number, got {max_speed!r}")
-        return follow(self, times, quats, start_theta, float(max_speed))
+        with one_blas_thread():
+            return follow(self, times, quats, start_theta, float(max_speed))
 
     def retarget(self, state, target_q):
         """From a moving state (theta, theta_dot, theta_ddot) (each (3,) rad, rad/s, rad/s^2) to rest
