@@ -24,7 +24,7 @@ from controller.planner.feasibility import (BIG_JUMP_RAD, JUMP, JUMP_TOLERANCE_R
 from controller.planner.feasibility import piece_codes
 from controller.planner.joint_trajectory import hermite_eval, peak_interval_jerk
 from controller.planner.limits import Limits
-from controller.planner.repair import make_feasible, runs
+from controller.planner.repair import make_feasible, runs, split_sums
 from controller.planner.smoothing import COUPLE_MARGIN_DEG, RADII, lock_side
 from controller.planner.transitions import RATE_MARGIN
 from controller.rotation import angle_between, slerp
@@ -98,8 +98,10 @@ class _Stretch:
         self.code, self.lock = code, lock
         gimbal, q_ref = planner.gimbal, ref.q
 
-        def score(theta, part):  # the slice's own attitude error (a sum of squares), to choose repairs
-            return float(np.sum(angle_between(gimbal.forward(theta), q_ref[self.offset + part.start:self.offset + part.stop]) ** 2))
+        def score(thetas, part):  # the slice's own attitude error (a sum of squares) of each candidate repair
+            ref = q_ref[self.offset + part.start:self.offset + part.stop]
+            return split_sums(angle_between(gimbal.forward(np.concatenate(thetas)), np.tile(ref, (len(thetas), 1))) ** 2,
+                              len(thetas))
         self.score = score
         self.offset = 0
         self.multi_turn = multi_turn
@@ -166,8 +168,9 @@ class _Stretch:
         q_ref = slerp(self.ref.q[a + i], self.ref.q[a + i + 1], (tau - self.ref.t[a + i]) / self.dt)
         gimbal = self.planner.gimbal
 
-        def score(theta, part):
-            return float(np.sum(angle_between(gimbal.forward(theta), q_ref[part]) ** 2))
+        def score(thetas, part):
+            return split_sums(angle_between(gimbal.forward(np.concatenate(thetas)), np.tile(q_ref[part], (len(thetas), 1))) ** 2,
+                              len(thetas))
         try:
             out = make_feasible(lim, piece, [], p, v, acc, code, lock, self.dt, self.multi_turn, score)
         except ValueError:

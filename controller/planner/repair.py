@@ -33,7 +33,7 @@ from controller.planner.transitions import (ACC_PLANNING_FRACTION, JERK_PLANNING
 from controller.planner.zero_phase import smooth_reference
 
 __all__ = ["chain_joint", "JointWindows", "ChainResult", "CHAIN_STEP", "evaluate_segments", "repair_reference",
-           "Repaired", "runs", "make_feasible"]
+           "Repaired", "runs", "make_feasible", "split_sums"]
 
 CHAIN_STEP = 4  # [samples] between the waypoints of a chain
 HORIZONS = (1, 2, 4)
@@ -169,30 +169,35 @@ def evaluate_segments(segs, dt):
     return np.concatenate(out_idx), vals[:, 0], vals[:, 1], vals[:, 2]
 
 
-def _hold(v: float, a: float, vmax: float, amax: float, jmax: float, p: float = 0.0, lo: float = -math.inf,
-          hi: float = math.inf):
-    """transitions.target_rates for one joint in plain floats (the chain calls it per segment), and
-    a target state at p [rad] that can still stop before the stops lo, hi: no faster toward a stop
-    than braking at STOP_BRAKE_FRACTION of the acceleration limit allows (no acceleration toward it
-    then)."""
-    if not math.isfinite(v):
-        v = 0.0
-    if not math.isfinite(a):
-        a = 0.0
+def _holder(vmax: float, amax: float, jmax: float, lo: float = -math.inf, hi: float = math.inf):
+    """hold(v, a, p) -> (v, a): transitions.target_rates for one joint in plain floats (the chain
+    calls it per segment), and a target state at p [rad] that can still stop before the stops lo,
+    hi: no faster toward a stop than braking at STOP_BRAKE_FRACTION of the acceleration limit allows
+    (no acceleration toward it then). The joint's constants are worked out once, here."""
     vl, al = RATE_MARGIN * vmax, RATE_MARGIN * amax
-    v = min(max(v, -vl), vl)
-    a = min(max(a, -al), al)
-    brake = STOP_BRAKE_FRACTION * amax
-    room_hi = math.sqrt(2.0 * brake * max(hi - p, 0.0)) if math.isfinite(hi) else math.inf
-    room_lo = math.sqrt(2.0 * brake * max(p - lo, 0.0)) if math.isfinite(lo) else math.inf
-    if v > room_hi or (v > 0.5 * room_hi and a > 0.0):
-        v, a = min(v, room_hi), 0.0
-    if -v > room_lo or (-v > 0.5 * room_lo and a < 0.0):
-        v, a = max(v, -room_lo), 0.0
-    if (a > 0.0) == (v > 0.0) and a != 0.0 and v != 0.0:
-        room = math.sqrt(max(2.0 * jmax * (vl - abs(v)), 0.0)) * RATE_MARGIN
-        a = min(max(a, -room), room)
-    return v, a
+    brake2 = 2.0 * (STOP_BRAKE_FRACTION * amax)
+    jerk2 = 2.0 * jmax
+    finite_hi, finite_lo = math.isfinite(hi), math.isfinite(lo)
+    sqrt, isfinite, inf = math.sqrt, math.isfinite, math.inf
+
+    def hold(v: float, a: float, p: float = 0.0):
+        if not isfinite(v):
+            v = 0.0
+        if not isfinite(a):
+            a = 0.0
+        v = min(max(v, -vl), vl)
+        a = min(max(a, -al), al)
+        room_hi = sqrt(brake2 * max(hi - p, 0.0)) if finite_hi else inf
+        room_lo = sqrt(brake2 * max(p - lo, 0.0)) if finite_lo else inf
+        if v > room_hi or (v > 0.5 * room_hi and a > 0.0):
+            v, a = min(v, room_hi), 0.0
+        if -v > room_lo or (-v > 0.5 * room_lo and a < 0.0):
+            v, a = max(v, -room_lo), 0.0
+        if (a > 0.0) == (v > 0.0) and a != 0.0 and v != 0.0:
+            room = sqrt(max(jerk2 * (vl - abs(v)), 0.0)) * RATE_MARGIN
+            a = min(max(a, -room), room)
+        return v, a
+    return hold
 
 
 def _next_anchor(ok_idx, k: int, side: int, lo: int, hi: int) -> int:
@@ -263,7 +268,14 @@ def chain_joint(limits: Limits, j: int, p_ref, v_ref, a_ref, guide, anchorable, 
     jump_after = dict(windows.jumps)
     jumps = _Jumps(windows.jumps)
     planner = _Planner1(vmax, amax, jmax)
+    hold = _holder(vmax, amax, jmax, lo, hi)
     limited = math.isfinite(lo) and hi - lo < 1e6
+    # the loop reads single samples: from lists (a numpy scalar read costs several list reads);
+    # p_ref and guide change only where a multi-turn joint slips, and their lists with them
+    ref_l, guide_l = p_ref.tolist(), guide.tolist()
+    ref_src = (ref_l, np.asarray(v_ref, dtype=float).tolist(), np.asarray(a_ref, dtype=float).tolist())
+    guide_src = (guide_l, gd_v.tolist(), gd_a.tolist())
+    anchor_l = np.asarray(anchorable, dtype=bool).tolist()
     wi = 0
     while wi < len(W):
         a, end = W[wi]
@@ -287,9 +299,9 @@ def chain_joint(limits: Limits, j: int, p_ref, v_ref, a_ref, guide, anchorable, 
             for h in HORIZONS:  # the nearest waypoint it can reach exactly, else the farthest tried
                 nxt = _waypoint(w, h, stop, jump_after, jumps)
                 on_ref = nxt >= end
-                src_p, src_v, src_a = (p_ref, v_ref, a_ref) if on_ref else (guide, gd_v, gd_a)
-                tp = min(max(float(src_p[nxt]), lo), hi)
-                tv, ta = _hold(float(src_v[nxt]), float(src_a[nxt]), vmax, amax, jmax, tp, lo, hi)
+                src_p, src_v, src_a = ref_src if on_ref else guide_src
+                tp = min(max(src_p[nxt], lo), hi)
+                tv, ta = hold(src_v[nxt], src_a[nxt], tp)
                 T = (nxt - w) * dt
                 traj = planner.plan(p, v, acc, tp, tv, ta, T)
                 reached = traj.duration <= T + 1e-9
@@ -302,9 +314,9 @@ def chain_joint(limits: Limits, j: int, p_ref, v_ref, a_ref, guide, anchorable, 
             else:  # behind: head for the next waypoint's target as fast as the limits allow, re-plan there
                 nxt = _waypoint(w, 1, stop, jump_after, jumps)
                 on_ref = nxt >= end
-                src_p, src_v, src_a = (p_ref, v_ref, a_ref) if on_ref else (guide, gd_v, gd_a)
-                tp = min(max(float(src_p[nxt]), lo), hi)
-                tv, ta = _hold(float(src_v[nxt]), float(src_a[nxt]), vmax, amax, jmax, tp, lo, hi)
+                src_p, src_v, src_a = ref_src if on_ref else guide_src
+                tp = min(max(src_p[nxt], lo), hi)
+                tv, ta = hold(src_v[nxt], src_a[nxt], tp)
                 traj = planner.plan(p, v, acc, tp, tv, ta, 0.0)
                 reached = False  # (should it arrive early, it goes on with the target's motion)
                 pp, vv, aa = traj.at_time((nxt - w) * dt)
@@ -326,17 +338,18 @@ def chain_joint(limits: Limits, j: int, p_ref, v_ref, a_ref, guide, anchorable, 
                     p, v, acc = pp[0], vv[0], aa[0]
             segs.append((w, nxt - w, traj))
             w = nxt
-            exact = on_ref and bool(anchorable[w]) and tv == v_ref[w] and ta == a_ref[w] and tp == p_ref[w]
+            exact = on_ref and anchor_l[w] and tv == ref_src[1][w] and ta == ref_src[2][w] and tp == ref_l[w]
             if reached and exact:
                 caught = True
                 break
-            if multi_turn and w >= end and not reached and abs(p - p_ref[w]) > math.pi:
-                k = round((p - p_ref[w]) / TWO_PI)
+            if multi_turn and w >= end and not reached and abs(p - ref_l[w]) > math.pi:
+                k = round((p - ref_l[w]) / TWO_PI)
                 shifted = p_ref[w:] + TWO_PI * k
                 if shifted.min() >= lo and shifted.max() <= hi:
                     p_ref[w:] = shifted
                     guide[w:] += TWO_PI * k
                     out_p[w:] += TWO_PI * k
+                    ref_l[w:], guide_l[w:] = p_ref[w:].tolist(), guide[w:].tolist()
                     result.slips.append((w, int(k)))
         idx, sp, sv, sa = evaluate_segments(segs, dt)
         if idx.size:
@@ -359,6 +372,13 @@ def chain_joint(limits: Limits, j: int, p_ref, v_ref, a_ref, guide, anchorable, 
 # --- every joint: windows, guides, chains --------------------------------------------------------
 
 
+def split_sums(x, n: int):
+    """The sums of the n equal consecutive parts of x (n m,): the costs of n candidates scored
+    together (a score function's helper)."""
+    m = x.shape[0] // n
+    return tuple(float(np.sum(x[i * m:(i + 1) * m])) for i in range(n))
+
+
 def runs(mask):
     """[(start, stop)) of the True runs of a (n,) bool array."""
     edges = np.flatnonzero(np.diff(np.concatenate(([0], mask.astype(np.int8), [0]))))
@@ -378,14 +398,13 @@ class Repaired:
     late: list
 
 
-def _direct(limits, th, thd, thdd, s, e, cols, lo, hi, holdable, dt, reach=None):
+def _direct(limits, pl, th, thd, thdd, s, e, cols, lo, hi, holdable, dt, reach=None):
     """The window (a, b) around the jump at samples s..e-1 of the joints `cols`: the smallest one,
     grown symmetrically from the jump between anchorable samples inside lo..hi, that a single ruckig
     transition per joint from the reference state at a to the one at b fits in its time (inside the
     position limits), between states the limits can hold (`holdable` (K, 3)), at most `reach` samples
     beyond the jump each side (None: the piece). Returns (a, b, the transitions per joint of `cols`, or
-    None with the widest tried when none fits)."""
-    pl = planning_limits(limits)
+    None with the widest tried when none fits). `pl`: planning_limits(limits)."""
     m = 2
     a, b = s, e - 1
     if reach is not None:
@@ -421,9 +440,11 @@ def _direct(limits, th, thd, thdd, s, e, cols, lo, hi, holdable, dt, reach=None)
 def _windows(limits, piece, gap_spans, th, thd, thdd, bad, jump, holdable, anchorable, lock, dt, score=None):
     """Per joint: (JointWindows, guide (K,)) for the infeasible samples `bad` (K, 3), the jumps
     `jump` (K, 3) among them and the gaps; near the lock (`lock` (K,) != 0) the outer and inner
-    joints share their stretches and kernels. `score(theta (m, 3), slice)`: the attitude error of
-    joints theta over that slice of the grid (a sum of squares), to choose between repairs."""
+    joints share their stretches and kernels. `score(thetas, slice)`: for each candidate
+    joints theta (m, 3) of the tuple `thetas`, its attitude error over that slice of the grid (a sum
+    of squares), to choose between repairs."""
     K = th.shape[0]
+    pl = planning_limits(limits)
     vmax = limits.velocity
     amax = limits.acceleration * ACC_PLANNING_FRACTION
     jmax = limits.jerk * JERK_PLANNING_FRACTION
@@ -446,7 +467,7 @@ def _windows(limits, piece, gap_spans, th, thd, thdd, bad, jump, holdable, ancho
             # Either one transition per joint across the stretch, as short as fits, or a chain along
             # a guide: whichever costs less attitude error (score), a discontinuity always the former.
             is_jump = bool(jump[s:e][:, cols].any())
-            a, b, trajs = _direct(limits, th, thd, thdd, s, e, cols, lo, hi, holdable, dt,
+            a, b, trajs = _direct(limits, pl, th, thd, thdd, s, e, cols, lo, hi, holdable, dt,
                                   JUMP_REACH if is_jump else DIRECT_REACH)
             if is_jump:
                 for j in cols:
@@ -462,7 +483,8 @@ def _windows(limits, piece, gap_spans, th, thd, thdd, bad, jump, holdable, ancho
                     cand[np.asarray(idx_, dtype=np.int64) - u0, j] = sp_
                 with_guide = th[u0:u1 + 1].copy()
                 with_guide[ga - u0:gb - u0 + 1][:, cols] = smooth_run(th[:, cols], ga, gb, radius, lo, hi)
-                use_direct = score(cand, slice(u0, u1 + 1)) <= score(with_guide, slice(u0, u1 + 1))
+                cost_direct, cost_guide = score((cand, with_guide), slice(u0, u1 + 1))
+                use_direct = cost_direct <= cost_guide
             else:
                 use_direct = trajs is not None and b - a <= DIRECT_MAX_WINDOW
             for j in cols:

@@ -7,6 +7,8 @@ Only samples inside an infeasible stretch are ever touched: a feasible reference
 """
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 
 __all__ = ["lock_side", "choose_guide", "smooth_run", "smoothed", "blend_weights", "COUPLE_MARGIN_DEG", "RADII", "GUIDE_VELOCITY_FRACTION",
@@ -29,11 +31,15 @@ def lock_side(gimbal, theta, margin_deg):
     return np.where(near, np.where(np.cos(beta) >= 0.0, 1, -1), 0).astype(np.int8)
 
 
+@lru_cache(maxsize=None)
 def _kernel(radius: int) -> np.ndarray:
-    """Weights (2r+1,) of the compact kernel (1 - x^2)^4 on |x| < 1, x = k / (r + 1), summing to 1."""
+    """Weights (2r+1,) of the compact kernel (1 - x^2)^4 on |x| < 1, x = k / (r + 1), summing to 1
+    (one read-only array per radius: the planner asks for the same few thousands of times)."""
     x = np.arange(-radius, radius + 1, dtype=np.float64) / (radius + 1.0)
     w = (1.0 - x * x) ** 4
-    return w / w.sum()
+    w /= w.sum()
+    w.flags.writeable = False
+    return w
 
 
 def _blend(n: int, ramp: int) -> np.ndarray:
