@@ -4,25 +4,40 @@ The planner's arrays are long and thin ((K, 3), (K, 4) against 3x3 and 4x4 matri
 their products to OpenBLAS, whose second thread gains nothing on them and spins between calls, so
 a plan took twice the CPU time it needs (measured: a 313 s MAVLink log, 0.45 s CPU with two BLAS
 threads, 0.24 s with one, the same wall time) and `validate --jobs N` workers took each other's
-cores. `one_blas_thread()` limits the BLAS libraries numpy loaded to one thread for the duration
-(threadpoolctl; about 15 us to enter and leave) and restores what was set before.
+cores. `one_blas_thread()` limits the BLAS libraries numpy loaded to one thread (threadpoolctl;
+about 15 us to enter and leave) and restores what was set before; nested, only the outermost
+context of a thread does either.
 """
 from __future__ import annotations
 
+import threading
 from contextlib import contextmanager
 
 __all__ = ["one_blas_thread"]
 
 _controller = None
+_local = threading.local()
 
 
 @contextmanager
 def one_blas_thread():
     """Context: numpy's BLAS runs on one thread inside, as it was set before outside."""
     global _controller
+    if getattr(_local, "depth", 0):
+        _local.depth += 1
+        try:
+            yield
+        finally:
+            _local.depth -= 1
+        return
     if _controller is None:
         from threadpoolctl import ThreadpoolController
 
         _controller = ThreadpoolController()   # the libraries loaded now (numpy's BLAS is)
-    with _controller.limit(limits=1, user_api="blas"):
+    limiter = _controller.limit(limits=1, user_api="blas")
+    _local.depth = 1
+    try:
         yield
+    finally:
+        _local.depth = 0
+        limiter.restore_original_limits()
