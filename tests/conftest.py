@@ -21,7 +21,7 @@ settings.register_profile("gimbal", deadline=None)
 settings.load_profile("gimbal")
 
 PROJECT_ROOT = Path(__file__).resolve().parents[1]
-SHARED_LOGS = PROJECT_ROOT.parent / "shared" / "data" / "logs"
+SHARED_LOGS = (PROJECT_ROOT.parent / "shared" / "data" / "logs").resolve()  # as `validate` names its cases (../shared may be a link)
 
 
 def _require_shared_logs() -> Path:
