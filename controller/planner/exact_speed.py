@@ -89,6 +89,13 @@ def _scaled(limits: Limits, speed: float) -> Limits:
     return Limits(limits.position, limits.velocity / speed, limits.acceleration / speed ** 2, limits.jerk / speed ** 3)
 
 
+def _attitude_costs(gimbal, thetas, q_ref):
+    """For each candidate joints theta (m, 3) of `thetas`, its sum of squared attitude errors
+    [rad^2] against q_ref (m, 4): the candidates through the kinematics together."""
+    n = len(thetas)
+    return split_sums(angle_between(gimbal.forward(np.concatenate(thetas)), np.tile(q_ref, (n, 1))) ** 2, n)
+
+
 class _Stretch:
     """The plan's error over a slice of the log at a playback speed (the repair of that slice under
     the scaled limits)."""
@@ -99,9 +106,7 @@ class _Stretch:
         gimbal, q_ref = planner.gimbal, ref.q
 
         def score(thetas, part):  # the slice's own attitude error (a sum of squares) of each candidate repair
-            ref = q_ref[self.offset + part.start:self.offset + part.stop]
-            return split_sums(angle_between(gimbal.forward(np.concatenate(thetas)), np.tile(ref, (len(thetas), 1))) ** 2,
-                              len(thetas))
+            return _attitude_costs(gimbal, thetas, q_ref[self.offset + part.start:self.offset + part.stop])
         self.score = score
         self.offset = 0
         self.multi_turn = multi_turn
@@ -169,8 +174,7 @@ class _Stretch:
         gimbal = self.planner.gimbal
 
         def score(thetas, part):
-            return split_sums(angle_between(gimbal.forward(np.concatenate(thetas)), np.tile(q_ref[part], (len(thetas), 1))) ** 2,
-                              len(thetas))
+            return _attitude_costs(gimbal, thetas, q_ref[part])
         try:
             out = make_feasible(lim, piece, [], p, v, acc, code, lock, self.dt, self.multi_turn, score)
         except ValueError:
