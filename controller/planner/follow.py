@@ -5,7 +5,9 @@ nothing before or after it is ever shifted).
 1. The reference on the control grid (controller.planner.reference): the gap-free pieces sampled by
    the C2 quaternion spline, both inverse branches tracked continuously over the whole log.
 2. Branch and whole turns chosen over the whole log, across its gaps (branches.choose_states): a
-   limited joint unwinds early and where it costs least, a multi-turn joint never unwinds.
+   limited joint unwinds early and where it costs least, a multi-turn joint never unwinds, and
+   where the middle joint can, a pass by the lock too fast for the flip of the outer and inner
+   joints goes through the lock onto the other branch.
 3. Where the chosen solution leaves a stop, the nearest attitude inside the limits
    (projection.project_into_limits), exactly.
 4. Joint rates from the Jacobian (defined through the lock, reference.reference_rates).
@@ -41,19 +43,30 @@ from controller.planner.threads import one_blas_thread
 from controller.planner.transitions import ruckig_between
 from controller.trajectory import validate_timed_quats
 
-__all__ = ["follow", "joint_reference", "attitude_score", "chord_angle", "FollowReport"]
+__all__ = ["follow", "joint_reference", "joints_on_grid", "attitude_score", "chord_angle", "reaches_lock", "FollowReport"]
 
 STOP_TOL_RAD = 1e-6  # a projected joint this close to a limit is held at that stop
 
 
-def joint_reference(planner, times, quats, start_theta=None):
+def joint_reference(planner, times, quats, start_theta=None, through_lock: bool = True):
     """Steps 1-4 of follow() for the validated log: (GridReference, theta, theta_dot, theta_ddot
     (K, 3) on the grid (gaps: the straight line between their ends, rates 0), projected (K,) bool
-    (moved to the nearest reachable attitude), changes (branches.choose_states))."""
+    (moved to the nearest reachable attitude), changes (branches.choose_states)). `through_lock`:
+    where the middle joint can, a fast pass by the lock may go through it onto the other branch."""
+    ref = grid_reference(planner.gimbal, times, quats, planner.rate_hz, planner.gap_threshold_s)
+    return (ref, *joints_on_grid(planner, ref, start_theta, through_lock))
+
+
+def joints_on_grid(planner, ref, start_theta=None, through_lock: bool = True):
+    """Steps 2-4 of follow() on the GridReference `ref`: (theta, theta_dot, theta_ddot, projected,
+    changes) as joint_reference returns them."""
     gimbal, limits, rate = planner.gimbal, inner_limits(planner.limits), planner.rate_hz
     dt = 1.0 / rate
-    ref = grid_reference(gimbal, times, quats, rate, planner.gap_threshold_s)
-    branch, offset, changes = choose_states(limits, rate, ref.fam, ref.valid, ref.piece, start_theta)
+    margin = None  # passes by the lock, priced where the middle joint can go through it
+    if through_lock and reaches_lock(gimbal, limits):
+        margin = np.full(ref.n, 0.5 * np.pi)
+        margin[ref.valid] = gimbal.singularity_margin(ref.fam[ref.valid, 0])
+    branch, offset, changes = choose_states(limits, rate, ref.fam, ref.valid, ref.piece, start_theta, margin)
     K = ref.n
     idx = np.flatnonzero(ref.valid)
     th = np.zeros((K, 3))
@@ -75,7 +88,18 @@ def joint_reference(planner, times, quats, start_theta=None):
     for gap in ref.gaps:  # a straight line across each gap (only the guide's padding ever sees it)
         u = (np.arange(gap.before + 1, gap.after) - gap.before) / (gap.after - gap.before)
         th[gap.before + 1:gap.after] = th[gap.before] + u[:, None] * (th[gap.after] - th[gap.before])
-    return ref, th, thd, thdd, outside, changes
+    return th, thd, thdd, outside, changes
+
+
+def reaches_lock(gimbal, limits) -> bool:
+    """Whether the middle joint's range holds the lock (margin 0): an attitude rig's does, a camera
+    gimbal's roll stops before it."""
+    lo, hi = float(limits.low[1]), float(limits.high[1])
+    if hi - lo >= np.pi:
+        return True
+    theta = np.zeros((721, 3))
+    theta[:, 1] = np.linspace(lo, hi, 721)
+    return bool(gimbal.singularity_margin(theta).min() < np.radians(0.5))
 
 
 def chord_angle(q0, q1):
@@ -140,6 +164,18 @@ def attitude_score(gimbal, q_ref, boresight, aim=None):
         pointing = split_sums(np.radians(_pointing_deg(q, np.tile(aim()[sl], (n, 1)), boresight)) ** 2, n)
         return tuple(c + p for c, p in zip(cost, pointing))
     return score
+
+
+def _speed_on_branch(planner, ref, start_theta, multi_turn, cap, plan_error_deg, plan_errors_deg):
+    """exact_speed.max_exact_speed of the log's reference that never changes branch at a pass by
+    the lock (joints_on_grid with through_lock False)."""
+    limits = inner_limits(planner.limits)
+    th, thd, thdd, projected, _ = joints_on_grid(planner, ref, start_theta, through_lock=False)
+    code = piece_codes(limits, ref.piece, th, thd, thdd, 1.0 / planner.rate_hz)
+    lock = lock_side(planner.gimbal, th, COUPLE_MARGIN_DEG)
+    lock[~ref.valid] = 0
+    return max_exact_speed(planner, ref, th, thd, thdd, code, lock, projected, multi_turn, cap, plan_error_deg,
+                           plan_errors_deg)
 
 
 class FollowReport(PlanReport):
@@ -258,8 +294,13 @@ def follow(planner, times, quats, start_theta=None, max_speed: float = 1.0):
             notes.append(f"gap {g.t_start:.3f}..{g.t_end:.3f} s bridged inside the gap")
     in_log = ref.valid
     plan_err = float(err_log[in_log].max()) if in_log.any() else 0.0
-    speed = partial(max_exact_speed, planner, ref, th, thd, thdd, code, lock, projected, multi_turn, max_speed, plan_err,
-                    err_log.copy())
+    if any(branch_changed for _, branch_changed, _ in changes) and reaches_lock(gimbal, limits):
+        # slowed down, a pass by the lock the plan goes through is a flip on one branch the joints
+        # can follow: the search runs on the reference that stays on its branch there
+        speed = partial(_speed_on_branch, planner, ref, start_theta, multi_turn, max_speed, plan_err, err_log.copy())
+    else:
+        speed = partial(max_exact_speed, planner, ref, th, thd, thdd, code, lock, projected, multi_turn, max_speed,
+                        plan_err, err_log.copy())
     speed_note_at = len(notes)
     # where the log is out of reach the cause is the stop the projection holds a joint at
     at_stop = projected[:, None] & ((th <= limits.low + STOP_TOL_RAD) | (th >= limits.high - STOP_TOL_RAD))

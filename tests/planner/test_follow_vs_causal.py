@@ -33,7 +33,8 @@ def _figures(causal, rig, times, quats):
 
 
 @pytest.mark.parametrize("rig_name, kind", [("attitude_rig", "slow_rotation"), ("attitude_rig", "winding_gaps"),
-                                            ("attitude_rig", "tapping"), ("camera_gimbal", "tapping")])
+                                            ("attitude_rig", "tapping"), ("attitude_rig", "mixed"),
+                                            ("camera_gimbal", "tapping")])
 def test_the_plan_beats_the_causal_follower_on_hand_held_logs(project_root, causal, rig_name, kind):
     rig = load_rig(project_root / f"config/{rig_name}.toml")
     log = sensor_log(kind, 0, duration_s=20.0)
