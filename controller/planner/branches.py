@@ -182,16 +182,16 @@ def choose_states(limits, rate_hz: float, fam, valid, piece, start_theta=None, m
                 d = np.maximum(np.minimum(hi[j] - mx, mn - lo[j]), 0.0)
                 pen[:, si] += PROXIMITY_COST * np.where(d < zone[j], ((zone[j] - d) / zone[j]) ** 2, 0.0) * dur
     multi = span > MULTI_TURN_SPAN_RAD
-    # Only states that are the cheapest of their branch in some block (or the start's) can be on
-    # the best path worth taking: keep those (a camera gimbal's many turn offsets reduce to a few;
-    # both branches stay, for the passes through the lock).
+    # Only states that are the cheapest in some block (or the start's) can be on the best path
+    # worth taking: keep those (a camera gimbal's many turn offsets reduce to a few); where passes
+    # by the lock are priced, the cheapest of each branch (a pass may go on the other).
     lead = np.zeros(S)
     if start_theta is not None:
         vals = np.array([[first[b, j] + TWO_PI * k[j] for j in range(3)] for b, *k in states])
         lead = LEAD_IN_WEIGHT * _move_time(vals - anchor, limits)
     keep = np.zeros(S, dtype=bool)
-    for b in range(2):
-        mine = np.flatnonzero(st[:, 0] == b)
+    for b in (range(2) if half_at else [None]):
+        mine = np.flatnonzero(st[:, 0] == b) if b is not None else np.arange(S)
         keep[mine[np.argmin(pen[:, mine], axis=1)]] = True
     keep[int(np.argmin(lead + pen[0]))] = True
     if not keep.all():
