@@ -209,7 +209,7 @@ def max_exact_speed(planner, ref, th, thd, thdd, code, lock, projected, multi_tu
         if miss.max() > tol:
             k = int(np.flatnonzero(projected)[int(np.argmax(miss))])
             return ExactSpeed(0.0, f"attitudes outside the rig's reach, up to {miss.max():.2f}° at log time {ref.t[k]:.3f} s")
-    if cap <= 1.0 and plan_error_deg is not None and plan_error_deg <= tol and not ref.gaps:
+    if cap <= 1.0 and plan_error_deg is not None and plan_error_deg <= EXACT_TOLERANCE_DEG and not ref.gaps:
         return ExactSpeed(cap, "the plan follows the whole log within the tolerance")
     dt = 1.0 / planner.rate_hz
     sk = binding_speeds(inner_limits(planner.limits), th, thd, thdd, code, ref.piece, dt)
