@@ -39,6 +39,7 @@ CHAIN_STEP = 4  # [samples] between the waypoints of a chain
 HORIZONS = (1, 2, 4)
 STOP_BRAKE_FRACTION = 0.5  # chains aim only at states that can stop before a stop braking this hard
 NEAR_STOP_RAD = 0.5  # [rad] within this of a stop a chain checks that it can still stop before it
+STOP_SLACK_RAD = 1e-9  # [rad] rounding allowed at a stop (the planning limits sit inside the rig's)
 DIRECT_REACH = 120  # [samples] a stretch is crossed by one transition when one fits this far around it
 JUMP_REACH = 600  # [samples] how far around a discontinuity its transition may reach
 DIRECT_MAX_RUN = 30  # [samples] longer stretches (other than a discontinuity) are followed along a guide
@@ -98,7 +99,10 @@ class _Planner1:
         return traj
 
     def plan(self, p0, v0, a0, p1, v1, a1, T):
-        """A trajectory (a new ruckig.Trajectory) from (p0, v0, a0) to (p1, v1, a1) taking at least T s."""
+        """A trajectory (a new ruckig.Trajectory) from (p0, v0, a0) to (p1, v1, a1) taking at least T s.
+        Where ruckig cannot arrive in that state in one profile it arrives at p1 with acceleration 0,
+        else at rest: then `arrival` is the (velocity, acceleration) it arrives with, else None."""
+        self.arrival = None
         inp = self.inp
         inp.current_position = [p0]
         inp.current_velocity = [v0]
@@ -119,6 +123,7 @@ class _Planner1:
             inp.target_acceleration = [0.0]
             if fallback == 1:
                 inp.target_velocity = [0.0]
+            self.arrival = (0.0 if fallback == 1 else float(v1), 0.0)
         raise ValueError(f"follow: ruckig could not plan a segment from ({p0:.6g}, {v0:.6g}, {a0:.6g}) to "
                          f"({p1:.6g}, {v1:.6g}, {a1:.6g}) in {T:.4g} s")
 
@@ -304,6 +309,8 @@ def chain_joint(limits: Limits, j: int, p_ref, v_ref, a_ref, guide, anchorable, 
                 tv, ta = hold(src_v[nxt], src_a[nxt], tp)
                 T = (nxt - w) * dt
                 traj = planner.plan(p, v, acc, tp, tv, ta, T)
+                if planner.arrival is not None:  # it arrives in another state than the one aimed at
+                    tv, ta = planner.arrival
                 reached = traj.duration <= T + 1e-9
                 plan = (nxt, on_ref, tp, tv, ta, traj, reached)
                 if reached or nxt >= stop:
@@ -325,11 +332,13 @@ def chain_joint(limits: Limits, j: int, p_ref, v_ref, a_ref, guide, anchorable, 
                 # near a stop every state a chain leaves must be able to stop before it (position,
                 # velocity and acceleration: ruckig's fastest stop from it stays inside); else it
                 # brakes now, from the state it started from (which could)
+                # (a state resting on a stop, a rounding error beyond it, may still leave it)
+                lo_ok, hi_ok = min(lo, p0) - STOP_SLACK_RAD, max(hi, p0) + STOP_SLACK_RAD
                 ext = traj.position_extrema[0]
-                safe = ext.min >= lo and ext.max <= hi
+                safe = ext.min >= lo_ok and ext.max <= hi_ok
                 if safe:
                     stop_ext = planner.brake(p, v, acc).position_extrema[0]
-                    safe = stop_ext.min >= lo and stop_ext.max <= hi
+                    safe = stop_ext.min >= lo_ok and stop_ext.max <= hi_ok
                 if not safe:
                     traj = planner.brake(p0, v0, a0)
                     reached = False
@@ -342,8 +351,9 @@ def chain_joint(limits: Limits, j: int, p_ref, v_ref, a_ref, guide, anchorable, 
             if reached and exact:
                 caught = True
                 break
-            if multi_turn and w >= end and not reached and abs(p - ref_l[w]) > math.pi:
-                k = round((p - ref_l[w]) / TWO_PI)
+            aim = ref_l if w >= end else guide_l
+            if multi_turn and not reached and abs(p - aim[w]) > math.pi:
+                k = round((p - aim[w]) / TWO_PI)
                 shifted = p_ref[w:] + TWO_PI * k
                 if shifted.min() >= lo and shifted.max() <= hi:
                     p_ref[w:] = shifted
@@ -421,9 +431,10 @@ def _direct(limits, pl, th, thd, thdd, s, e, cols, lo, hi, holdable, dt, reach=N
             vj, aj = float(pl.velocity[j]), float(pl.acceleration[j])
             traj = planners[j].plan(float(th[a, j]), min(max(float(thd[a, j]), -vj), vj), min(max(float(thdd[a, j]), -aj), aj),
                                     float(th[b, j]), float(thd[b, j]), float(thdd[b, j]), T) if T > 0 else None
-            if traj is None:
+            if traj is None or planners[j].arrival is not None:  # (not in the state at b: no fit)
                 miss = max(miss, dt)
-                continue
+                if traj is None:
+                    continue
             ext = traj.position_extrema[0]
             if ext.min < limits.low[j] or ext.max > limits.high[j]:
                 miss = max(miss, dt)

@@ -113,3 +113,21 @@ def test_replaying_a_sideways_log_on_the_simulated_camera_gimbal_stays_inside_th
     # the whole replay, settling after the end included, is that announced departure: nothing is
     # counted as following error where the plan said the rig cannot follow
     assert s["following_rms_error_deg"] is None
+
+
+@pytest.mark.parametrize("kind, seed", [(k, s) for k in ("fast_rotation", "mixed") for s in (3, 4, 5)])
+def test_a_joint_resting_on_its_stop_leaves_it_when_the_log_does(camera, kind, seed):
+    # a fast hand-held log: the tilt is held on a stop wherever the log is out of reach, and its
+    # chain must leave the stop as soon as the nearest reachable attitude does (a state resting on
+    # the stop a rounding error beyond it once kept a chain there for the rest of the log)
+    from controller.planner.follow import joint_reference
+    from sim.sensor_logs import sensor_log
+    rig, planner = camera
+    log = sensor_log(kind, seed, duration_s=20.0)
+    traj, _ = planner.follow(log.t, log.q)
+    _, th, _, _, _, _ = joint_reference(planner, log.t, log.q)
+    lo, hi = inner_limits(rig.limits).low[2], inner_limits(rig.limits).high[2]
+    at_stop = (traj.theta[:, 2] <= lo + 1e-6) | (traj.theta[:, 2] >= hi - 1e-6)
+    away = np.abs(th[:, 2] - np.clip(traj.theta[:, 2], lo, hi)) > np.radians(10.0)
+    assert np.mean(at_stop & away) < 0.02, np.mean(at_stop & away)
+    _inside(traj, rig.limits)
