@@ -33,7 +33,7 @@ from controller.planner.transitions import (ACC_PLANNING_FRACTION, JERK_PLANNING
 from controller.planner.zero_phase import smooth_reference
 
 __all__ = ["chain_joint", "JointWindows", "ChainResult", "CHAIN_STEP", "evaluate_segments", "repair_reference",
-           "Repaired", "runs", "make_feasible", "split_sums"]
+           "Repaired", "runs", "make_feasible", "split_sums", "stoppable"]
 
 CHAIN_STEP = 4  # [samples] between the waypoints of a chain
 HORIZONS = (1, 2, 4)
@@ -324,11 +324,14 @@ def chain_joint(limits: Limits, j: int, p_ref, v_ref, a_ref, guide, anchorable, 
                 src_p, src_v, src_a = ref_src if on_ref else guide_src
                 tp = min(max(src_p[nxt], lo), hi)
                 tv, ta = hold(src_v[nxt], src_a[nxt], tp)
-                traj = planner.plan(p, v, acc, tp, tv, ta, 0.0)
-                reached = False  # (should it arrive early, it goes on with the target's motion)
+                # no sooner than the segment's time: a profile that arrived early would go on past its
+                # end at the target's acceleration, beyond the velocity limit
+                traj = planner.plan(p, v, acc, tp, tv, ta, (nxt - w) * dt)
+                reached = False
                 pp, vv, aa = traj.at_time((nxt - w) * dt)
                 p, v, acc = pp[0], vv[0], aa[0]
-            if limited and (min(p, p0) - lo < NEAR_STOP_RAD or hi - max(p, p0) < NEAR_STOP_RAD):
+            near = NEAR_STOP_RAD + vmax * (nxt - w) * dt  # (a long segment may pass closer on its way)
+            if limited and (min(p, p0) - lo < near or hi - max(p, p0) < near):
                 # near a stop every state a chain leaves must be able to stop before it (position,
                 # velocity and acceleration: ruckig's fastest stop from it stays inside); else it
                 # brakes now, from the state it started from (which could)
@@ -558,6 +561,44 @@ def repair_reference(limits: Limits, piece, gap_spans, th, thd, thdd, bad, jump,
     return Repaired(out_p, out_v, out_a, replaced, slips, late)
 
 
+def stoppable(limits: Limits, p, v, a):
+    """(K, 3) bool: joint states (positions p, velocities v, accelerations a (K, 3)) from which the
+    fastest stop under the planning limits ends before the stop they move toward, with room to spare
+    (a chain starts and ends only on such states, so a chain that must brake from one stays inside).
+    The stopping distance: the acceleration toward the motion ramped to 0 at the jerk limit, then a
+    jerk-limited brake at the acceleration limit (an upper bound of ruckig's)."""
+    pl = planning_limits(limits)
+    amax, jmax = pl.acceleration, np.where(np.isfinite(pl.jerk), pl.jerk, 1e12)
+    direction = np.where(v != 0.0, np.sign(v), np.sign(a))
+    speed = np.abs(v)
+    push = np.maximum(a * direction, 0.0)  # acceleration toward the motion
+    t1 = push / jmax
+    v1 = speed + 0.5 * push * t1
+    d = speed * t1 + push * t1 * t1 / 3.0 + v1 * v1 / (2.0 * amax) + v1 * amax / jmax
+    room = np.where(direction > 0.0, limits.high - p, np.where(direction < 0.0, p - limits.low, np.inf))
+    return d <= STOP_BRAKE_FRACTION * np.maximum(room, 0.0) + (d == 0.0)
+
+
+def _start_state(limits: Limits, p, v, a):
+    """The state (p, v, a) (3,) each a chain starts from at sample 0 when the log's first state
+    (p, v, a) moves faster than the limits hold or than the joints could stop before a stop:
+    its rates clipped as a chain's targets are (_holder), and slowed until it can (stoppable)."""
+    pl = planning_limits(limits)
+    out_v, out_a = np.empty(3), np.empty(3)
+    for j in range(3):
+        hold = _holder(float(pl.velocity[j]), float(pl.acceleration[j]), float(pl.jerk[j]), float(limits.low[j]),
+                       float(limits.high[j]))
+        out_v[j], out_a[j] = hold(float(v[j]), float(a[j]), float(p[j]))
+    p = np.array(p, dtype=float)
+    for _ in range(100):  # close to a stop the jerk limit, not the acceleration, sets how soon it stops
+        slow = ~stoppable(limits, p[None], out_v[None], out_a[None])[0]
+        if not slow.any():
+            break
+        out_v[slow] *= 0.8
+        out_a[slow] = 0.0
+    return p, out_v, out_a
+
+
 def make_feasible(limits: Limits, piece, gap_spans, th, thd, thdd, code, lock, dt, multi_turn, score=None) -> Repaired:
     """The whole step: the reference th, thd, thdd (K, 3) with its feasibility `code` (K, 3) under
     `limits`, smoothed where a rate limit breaks (zero_phase.smooth_reference; near the lock,
@@ -574,14 +615,14 @@ def make_feasible(limits: Limits, piece, gap_spans, th, thd, thdd, code, lock, d
     if smoothed.any():
         code = piece_codes(limits, piece, sp, sv, sa, dt)
     tv, ta = target_rates(planning_limits(limits), sv, sa)
-    holdable = (tv == sv) & (ta == sa)
+    holdable = (tv == sv) & (ta == sa) & stoppable(limits, sp, sv, sa)
     anchorable = (code == OK) & holdable & valid
     bad = (code != OK) & valid
     start_state = None
     if not holdable[0].all():  # the first sample moves faster than the limits hold: start clipped
         bad[0] |= ~holdable[0]
         anchorable[0] = False
-        start_state = (sp[0].copy(), tv[0].copy(), ta[0].copy())
+        start_state = _start_state(limits, sp[0], sv[0], sa[0])
     fixed = np.zeros(th.shape, dtype=bool)
     if (bad[:, [0, 2]].any(axis=1) & (lock != 0)).any():
         sp, sv, sa, pair = repair_lock_passes(limits, sp, sv, sa, bad, anchorable, lock, dt)
@@ -589,7 +630,7 @@ def make_feasible(limits: Limits, piece, gap_spans, th, thd, thdd, code, lock, d
             fixed[pair, 0] = fixed[pair, 2] = True
             code = piece_codes(limits, piece, sp, sv, sa, dt)
             tv, ta = target_rates(planning_limits(limits), sv, sa)
-            holdable = (tv == sv) & (ta == sa)
+            holdable = (tv == sv) & (ta == sa) & stoppable(limits, sp, sv, sa)
             anchorable = (code == OK) & holdable & valid
             bad = (code != OK) & valid
             if start_state is not None:

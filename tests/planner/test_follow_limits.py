@@ -27,3 +27,21 @@ def test_a_followed_hand_held_log_keeps_every_limit(rigs, rig_name, kind):
         worst.append((usage.worst(), seed, usage.where))
         assert np.isfinite(report.orientation_error_deg).all(), (kind, seed)
     assert max(w[0] for w in worst) <= 1.005, max(worst, key=lambda w: w[0])
+
+
+def test_a_log_that_starts_heading_into_a_stop_stops_before_it(rigs):
+    # the log's first sample is a few degrees from the camera's roll stop and moving toward it,
+    # faster than the joint could stop there: the plan starts from the fastest state it can still
+    # stop from and holds the stop (it once ran 0.6-2.4 deg past it)
+    rig, planner = rigs["camera_gimbal"]
+    rng = np.random.default_rng(3)
+    for _ in range(12):
+        room, rate, accel = rng.uniform(1.0, 6.0), rng.uniform(60.0, 200.0), rng.uniform(0.0, 1500.0)
+        t = np.arange(0.0, 2.0, 0.004)
+        roll = np.maximum(np.radians(-45.0 + room - rate * t - 0.5 * accel * t * t), np.radians(-80.0))
+        q = rig.gimbal.forward(np.stack((np.full_like(t, np.radians(20.0)), roll, np.full_like(t, np.radians(10.0))), axis=1))
+        traj, _ = planner.follow(t, q)
+        usage = measure(traj, rig.limits)
+        case = (room, rate, accel)
+        assert not usage.position_miss.any(), (case, np.degrees(usage.position_miss))
+        assert usage.worst() <= 1.005, (case, usage)
