@@ -612,7 +612,14 @@ def make_feasible(limits: Limits, piece, gap_spans, th, thd, thdd, code, lock, d
         if np.array_equal(tv0, thd[:1]) and np.array_equal(ta0, thdd[:1]):  # feasible: the reference itself
             return Repaired(th.copy(), thd.copy(), thdd.copy(), np.zeros((K, 3), dtype=bool), [], [])
     sp, sv, sa, smoothed = smooth_reference(limits, piece, th, thd, thdd, code, lock != 0, dt)
-    if smoothed.any():
+    # a joint on its stop (where the projection holds it) does not move on past it
+    on_stop = valid & ((sp <= limits.low + STOP_SLACK_RAD) | (sp >= limits.high - STOP_SLACK_RAD))
+    outward = on_stop & (np.where(sp <= limits.low + STOP_SLACK_RAD, -sv, sv) > 0.0)
+    if outward.any():
+        sv, sa = np.where(outward, 0.0, sv), np.where(outward, 0.0, sa)
+        smoothed = smoothed | outward
+        code = piece_codes(limits, piece, sp, sv, sa, dt)
+    elif smoothed.any():
         code = piece_codes(limits, piece, sp, sv, sa, dt)
     tv, ta = target_rates(planning_limits(limits), sv, sa)
     holdable = (tv == sv) & (ta == sa) & stoppable(limits, sp, sv, sa)
