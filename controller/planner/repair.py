@@ -516,6 +516,14 @@ def _windows(limits, piece, gap_spans, th, thd, thdd, bad, jump, holdable, ancho
             beta = blend_weights(b - a + 1, radius)
             guide[a:b + 1] += beta * (smoothed(th[:, j], a, b, radius, lo, hi) - guide[a:b + 1])
         merged = [(a, b, 0) for a, b, _ in guided[j]]
+        # a chain across a gap starts where the joint can still stop before its stops: the last
+        # such reference state of the piece before the gap (a log that runs at a stop just as its
+        # capture is lost leaves the joint moving toward it faster than it could stop there)
+        for before, _ in gap_spans:
+            if not holdable[before, j]:
+                lo, _ = bounds[int(piece[before])]
+                ok = np.flatnonzero(holdable[lo:before + 1, j]) + lo
+                merged.append((int(ok[-1]) if ok.size else lo, before, 0))
         # overlapping transitions are not one long transition: where they overlap (or cross a gap)
         # the chain follows the reference through them instead
         spans = sorted([(a, b, False) for a, b in direct[j]] + [(a, b, True) for a, b in gap_spans])

@@ -45,3 +45,26 @@ def test_a_log_that_starts_heading_into_a_stop_stops_before_it(rigs):
         case = (room, rate, accel)
         assert not usage.position_miss.any(), (case, np.degrees(usage.position_miss))
         assert usage.worst() <= 1.005, (case, usage)
+
+
+def test_a_capture_gap_that_begins_as_the_log_runs_at_a_stop_is_bridged_inside_it(rigs):
+    # the camera's roll runs toward its 45 deg stop and the capture is lost just before it gets
+    # there: the bridge over the gap starts where the joint can still stop before the stop (it
+    # once started at the last sample, too fast to stop, and ran up to 2 deg past it)
+    rig, planner = rigs["camera_gimbal"]
+    rng = np.random.default_rng(5)
+    for _ in range(16):
+        rate, cut, gap = rng.uniform(20.0, 120.0), rng.uniform(44.0, 47.0), rng.uniform(0.6, 1.2)
+        t = np.arange(0.0, 3.0, 0.004)
+        roll = np.radians(30.0 + rate * t)
+        lost = t[np.argmax(np.degrees(roll) >= cut)]
+        keep = (np.degrees(roll) < cut) | (t > lost + gap)
+        roll = np.where(t > lost + gap, np.radians(20.0), roll)
+        t, roll = t[keep], roll[keep]
+        q = rig.gimbal.forward(np.stack((np.full_like(t, 0.3), roll, np.full_like(t, 0.2)), axis=1))
+        traj, report = planner.follow(t, q)
+        usage = measure(traj, rig.limits)
+        case = (rate, cut, gap)
+        assert len(report.gaps_bridged) == 1, case
+        assert not usage.position_miss.any(), (case, np.degrees(usage.position_miss))
+        assert usage.worst() <= 1.005, (case, usage)
