@@ -15,7 +15,7 @@ nothing before or after it is ever shifted).
    feasible it is the output, bit for bit. Each infeasible stretch gets a zero-phase guide
    (smoothing.choose_guide; near the lock the outer and inner joints share their stretches), each
    gap a bridge, and a chain of jerk-limited ruckig segments follows the guide from exact reference
-   state to exact reference state (repair.chain_joint), catching up as fast as the limits allow
+   state to exact reference state (chain.chain_joint), catching up as fast as the limits allow
    where a bridge or a stretch does not fit its time.
 6. A lead-in from start_theta at rest (the only time ever added), the report with the departures
    it announces (departures), and the largest playback speed at which the whole log is followed

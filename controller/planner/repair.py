@@ -1,385 +1,31 @@
 """Making an infeasible joint reference feasible (a step of follow()), one joint at a time, left to
 right, on the log's own clock. Where the reference is feasible it is the output, bit for bit. Each
-infeasible stretch (and each gap) is a window between two exact reference states; inside it a chain
-of jerk-limited ruckig segments, re-planned every CHAIN_STEP samples, runs from the state at the
-window's start to the guide's state (smoothing.choose_guide) CHAIN_STEP samples later, and to the
-exact reference state at the window's end. A segment that cannot arrive in its time is followed for
-its time (it heads for its target as fast as the limits allow) and the next one starts from where
-it got. A window whose chain has not caught the reference by its end goes on after it, aiming at
-the reference itself, until it has (the catch-up after a gap whose bridge cannot fit, or after a
-stretch too fast to follow). A joint that spans many turns slips whole turns while it is behind:
-it aims at the nearest copy of its reference, never unwinding what it lost.
-
-Every segment keeps the velocity limit and the planning fractions of the acceleration and jerk
-limits (transitions.planning_limits), so the quintic interpolation of the control-rate samples,
-checked at 1 kHz, stays inside the full limits; position, velocity and acceleration are continuous.
+infeasible stretch (and each gap) is a window between two exact reference states: crossed by one
+jerk-limited transition per joint where one fits close around it and costs less attitude error,
+else followed along a zero-phase guide by a chain of segments (controller.planner.chain).
 """
 from __future__ import annotations
 
-import bisect
-import itertools
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
-import ruckig
 
+from controller.planner.chain import (STOP_SLACK_RAD, JointWindows, SegmentPlanner, chain_joint, evaluate_segments,
+                                      next_anchor, stoppable, stoppable_start)
 from controller.planner.feasibility import OK, piece_codes, position_jumps
 from controller.planner.limits import Limits
 from controller.planner.lock_pass import repair_lock_passes
 from controller.planner.smoothing import blend_weights, choose_guide, smooth_run, smoothed
-from controller.planner.transitions import (ACC_PLANNING_FRACTION, JERK_PLANNING_FRACTION, RATE_MARGIN, planning_limits,
-                                            target_rates)
+from controller.planner.transitions import ACC_PLANNING_FRACTION, JERK_PLANNING_FRACTION, planning_limits, target_rates
 from controller.planner.zero_phase import smooth_reference
 
-__all__ = ["chain_joint", "JointWindows", "ChainResult", "CHAIN_STEP", "evaluate_segments", "repair_reference",
-           "Repaired", "runs", "make_feasible", "split_sums", "stoppable"]
+__all__ = ["repair_reference", "Repaired", "runs", "make_feasible", "split_sums"]
 
-CHAIN_STEP = 4  # [samples] between the waypoints of a chain
-HORIZONS = (1, 2, 4)
-STOP_BRAKE_FRACTION = 0.5  # chains aim only at states that can stop before a stop braking this hard
-NEAR_STOP_RAD = 0.5  # [rad] within this of a stop a chain checks that it can still stop before it
-STOP_SLACK_RAD = 1e-9  # [rad] rounding allowed at a stop (the planning limits sit inside the rig's)
 DIRECT_REACH = 120  # [samples] a stretch is crossed by one transition when one fits this far around it
 JUMP_REACH = 600  # [samples] how far around a discontinuity its transition may reach
 DIRECT_MAX_RUN = 30  # [samples] longer stretches (other than a discontinuity) are followed along a guide
-DIRECT_MAX_WINDOW = 100  # [samples] and so are those whose transition would be longer than this  # [waypoints] ahead a chain that cannot make the next one aims
-TWO_PI = 2.0 * math.pi
-
-
-@dataclass
-class JointWindows:
-    """The windows of one joint, sorted and disjoint: (a, b) inclusive sample indices of the exact
-    reference states they start and end on; `jumps` [(start, end)] spans a chain crosses in one
-    segment, never aiming inside: the gaps (their last sample before and first after) and the
-    stretches whose reference jumps (an unwind, a branch switch, the lock)."""
-
-    windows: list
-    jumps: list = field(default_factory=list)
-
-
-@dataclass
-class ChainResult:
-    """One joint's output: p, v, a (K,) and `replaced` (K,) bool (not the reference); `slips`
-    [(sample, turns)] where a multi-turn joint took another copy of its reference; `late`
-    [(window start, window end, sample caught)] for windows caught only after their end."""
-
-    p: np.ndarray
-    v: np.ndarray
-    a: np.ndarray
-    replaced: np.ndarray
-    slips: list = field(default_factory=list)
-    late: list = field(default_factory=list)
-
-
-class _Planner1:
-    """One reusable single-joint ruckig set-up with the planning limits of a joint."""
-
-    def __init__(self, vmax, amax, jmax):
-        self.inp = ruckig.InputParameter(1)
-        self.inp.max_velocity = [float(vmax)]
-        self.inp.max_acceleration = [float(amax)]
-        self.inp.max_jerk = [float(jmax)]
-        self.otg = ruckig.Ruckig(1)
-        self.traj = ruckig.Trajectory(1)
-
-    def brake(self, p0, v0, a0):
-        """The fastest stop (velocity and acceleration to 0) from (p0, v0, a0): a ruckig.Trajectory."""
-        if not hasattr(self, "stop_inp"):
-            self.stop_inp = ruckig.InputParameter(1)
-            self.stop_inp.control_interface = ruckig.ControlInterface.Velocity
-            for name in ("max_velocity", "max_acceleration", "max_jerk"):
-                setattr(self.stop_inp, name, getattr(self.inp, name))
-            self.stop_inp.target_velocity = [0.0]
-            self.stop_inp.target_acceleration = [0.0]
-        inp = self.stop_inp
-        inp.current_position, inp.current_velocity, inp.current_acceleration = [p0], [v0], [a0]
-        traj = ruckig.Trajectory(1)
-        self.otg.calculate(inp, traj)
-        return traj
-
-    def plan(self, p0, v0, a0, p1, v1, a1, T):
-        """A trajectory (a new ruckig.Trajectory) from (p0, v0, a0) to (p1, v1, a1) taking at least T s.
-        Where ruckig cannot arrive in that state in one profile it arrives at p1 with acceleration 0,
-        else at rest: then `arrival` is the (velocity, acceleration) it arrives with, else None."""
-        self.arrival = None
-        inp = self.inp
-        inp.current_position = [p0]
-        inp.current_velocity = [v0]
-        inp.current_acceleration = [a0]
-        inp.target_position = [p1]
-        inp.target_velocity = [v1]
-        inp.target_acceleration = [a1]
-        inp.minimum_duration = T
-        traj = ruckig.Trajectory(1)
-        for fallback in range(3):
-            try:
-                result = self.otg.calculate(inp, traj)
-            except ruckig.RuckigError:
-                result = None
-            if result in (ruckig.Result.Working, ruckig.Result.Finished):
-                return traj
-            # a target state ruckig cannot reach in one profile: aim at rest there, then just there
-            inp.target_acceleration = [0.0]
-            if fallback == 1:
-                inp.target_velocity = [0.0]
-            self.arrival = (0.0 if fallback == 1 else float(v1), 0.0)
-        raise ValueError(f"follow: ruckig could not plan a segment from ({p0:.6g}, {v0:.6g}, {a0:.6g}) to "
-                         f"({p1:.6g}, {v1:.6g}, {a1:.6g}) in {T:.4g} s")
-
-
-def evaluate_segments(segs, dt):
-    """Sample the ruckig segments `segs` [(first sample k0, count n, trajectory)] at k0 + 1 .. k0 + n
-    (times dt, 2 dt, ... after each segment's start): (sample indices (M,), p, v, a (M,)). Piecewise
-    cubic from each profile's phases, vectorised; a profile with a brake or acceleration pre-phase
-    is sampled with ruckig itself."""
-    slow_idx, slow_vals = [], []
-    k0s, ns, durs, P, V, A, Jk = [], [], [], [], [], [], []
-    for k0, n, traj in segs:
-        prof = traj.profiles[0][0]
-        if prof.brake.duration > 0.0 or prof.accel.duration > 0.0:
-            local = np.arange(1, n + 1) * dt
-            slow_idx.append(k0 + np.arange(1, n + 1))
-            slow_vals.append(np.array([[x[0] for x in traj.at_time(float(t))] for t in local]))
-            continue
-        # seven jerk phases, then (past the end) the end state at constant acceleration, as ruckig does
-        k0s.append(k0)
-        ns.append(n)
-        durs.append(prof.t)
-        P.append(prof.p)
-        V.append(prof.v)
-        A.append(prof.a)
-        Jk.append(list(prof.j) + [0.0])
-    out_idx, out = [], []
-    if ns:  # all segments at once: segment of each sample, its time in the segment, its phase
-        counts = np.array(ns, dtype=np.int64)
-        S = np.concatenate((np.zeros((counts.size, 1)), np.cumsum(np.array(durs), axis=1)), axis=1)
-        P, V, A, Jk = (np.array(x) for x in (P, V, A, Jk))
-        seg = np.repeat(np.arange(counts.size), counts)
-        first = np.cumsum(counts) - counts
-        step = np.arange(seg.size) - first[seg] + 1  # 1 .. n within each segment
-        tt = step * dt
-        ph = np.clip((tt[:, None] >= S[seg]).sum(axis=1) - 1, 0, 7)
-        d = tt - S[seg, ph]
-        jk, a0, v0, p0 = Jk[seg, ph], A[seg, ph], V[seg, ph], P[seg, ph]
-        out_idx.append(np.array(k0s, dtype=np.int64)[seg] + step)
-        out.append(np.stack((p0 + d * (v0 + d * (0.5 * a0 + d * jk / 6.0)), v0 + d * (a0 + 0.5 * d * jk), a0 + d * jk),
-                            axis=1))
-    if slow_idx:
-        out_idx += slow_idx
-        out += slow_vals
-    if not out_idx:
-        return np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros(0), np.zeros(0)
-    vals = np.concatenate(out)
-    return np.concatenate(out_idx), vals[:, 0], vals[:, 1], vals[:, 2]
-
-
-def _holder(vmax: float, amax: float, jmax: float, lo: float = -math.inf, hi: float = math.inf):
-    """hold(v, a, p) -> (v, a): transitions.target_rates for one joint in plain floats (the chain
-    calls it per segment), and a target state at p [rad] that can still stop before the stops lo,
-    hi: no faster toward a stop than braking at STOP_BRAKE_FRACTION of the acceleration limit allows
-    (no acceleration toward it then). The joint's constants are worked out once, here."""
-    vl, al = RATE_MARGIN * vmax, RATE_MARGIN * amax
-    brake2 = 2.0 * (STOP_BRAKE_FRACTION * amax)
-    jerk2 = 2.0 * jmax
-    finite_hi, finite_lo = math.isfinite(hi), math.isfinite(lo)
-    sqrt, isfinite, inf = math.sqrt, math.isfinite, math.inf
-
-    def hold(v: float, a: float, p: float = 0.0):
-        if not isfinite(v):
-            v = 0.0
-        if not isfinite(a):
-            a = 0.0
-        v = min(max(v, -vl), vl)
-        a = min(max(a, -al), al)
-        room_hi = sqrt(brake2 * max(hi - p, 0.0)) if finite_hi else inf
-        room_lo = sqrt(brake2 * max(p - lo, 0.0)) if finite_lo else inf
-        if v > room_hi or (v > 0.5 * room_hi and a > 0.0):
-            v, a = min(v, room_hi), 0.0
-        if -v > room_lo or (-v > 0.5 * room_lo and a < 0.0):
-            v, a = max(v, -room_lo), 0.0
-        if (a > 0.0) == (v > 0.0) and a != 0.0 and v != 0.0:
-            room = sqrt(max(jerk2 * (vl - abs(v)), 0.0)) * RATE_MARGIN
-            a = min(max(a, -room), room)
-        return v, a
-    return hold
-
-
-def _next_anchor(ok_idx, k: int, side: int, lo: int, hi: int) -> int:
-    """The nearest index of the sorted `ok_idx` at or before k (side -1, not below lo) or at or after
-    k (side +1, not above hi); lo or hi when there is none."""
-    if side < 0:
-        i = np.searchsorted(ok_idx, k, side="right") - 1
-        return max(lo, int(ok_idx[i])) if i >= 0 else lo
-    i = np.searchsorted(ok_idx, k, side="left")
-    return min(hi, int(ok_idx[i])) if i < ok_idx.size else hi
-
-
-class _Jumps:
-    """A joint's jumps [(start, end)] (sorted by start, as _windows makes them) indexed for
-    _waypoint: the first one, in order, that a segment from w to nxt would cut, by bisection
-    instead of a pass over all of them per segment."""
-
-    def __init__(self, jumps):
-        self.jumps = list(jumps)
-        self.starts = [s for s, _ in self.jumps]
-        self.in_order = all(x <= y for x, y in zip(self.starts, self.starts[1:]))
-        self.reach = list(itertools.accumulate((e for _, e in self.jumps), max))  # furthest end so far
-
-    def first_cut(self, w: int, nxt: int):
-        """The first (s, e) with w < s < nxt or s < nxt < e, or None."""
-        if not self.in_order:
-            return next(((s, e) for s, e in self.jumps if w < s < nxt or s < nxt < e), None)
-        i = min(bisect.bisect_right(self.starts, w), bisect.bisect_right(self.reach, nxt))
-        return self.jumps[i] if i < bisect.bisect_left(self.starts, nxt) else None
-
-
-def _waypoint(w: int, h: int, stop: int, jump_after: dict, jumps: _Jumps) -> int:
-    """The sample h waypoints after w: CHAIN_STEP samples each, never past `stop` (the window's end,
-    or after it the next window's start) and never inside a jump (the first waypoint from a jump's
-    start is its end)."""
-    if w in jump_after:
-        return min(jump_after[w] + (h - 1) * CHAIN_STEP, max(stop, jump_after[w]))
-    nxt = min(w + h * CHAIN_STEP, stop)
-    cut = jumps.first_cut(w, nxt)
-    if cut is not None:
-        s, e = cut
-        if w < s < nxt:
-            return s
-        return e if s <= w else s
-    return nxt
-
-
-def chain_joint(limits: Limits, j: int, p_ref, v_ref, a_ref, guide, anchorable, windows: JointWindows, dt,
-                multi_turn: bool, start=None) -> ChainResult:
-    """Joint j's output over the log (see the module docstring). p_ref, v_ref, a_ref (K,) its
-    reference [rad, rad/s, rad/s^2]; guide (K,) the positions to aim at inside windows (the reference
-    elsewhere); anchorable (K,) bool: feasible reference states a chain may end on; `windows`;
-    `multi_turn`: the joint may slip whole turns; `start` (p, v, a) the state at sample 0 when a
-    window starts there (default the reference's, clipped to what ruckig can hold)."""
-    K = p_ref.shape[0]
-    pl = planning_limits(limits)
-    vmax, amax, jmax = float(pl.velocity[j]), float(pl.acceleration[j]), float(pl.jerk[j])
-    lo, hi = float(limits.low[j]), float(limits.high[j])
-    p_ref, guide = np.array(p_ref, dtype=float), np.array(guide, dtype=float)
-    out_p, out_v, out_a = p_ref.copy(), np.array(v_ref, dtype=float), np.array(a_ref, dtype=float)
-    replaced = np.zeros(K, dtype=bool)
-    result = ChainResult(out_p, out_v, out_a, replaced)
-    W = windows.windows
-    if not W:
-        return result
-    gd_v = np.gradient(guide, dt) if K > 1 else np.zeros(K)
-    gd_a = np.gradient(gd_v, dt) if K > 1 else np.zeros(K)
-    jump_after = dict(windows.jumps)
-    jumps = _Jumps(windows.jumps)
-    planner = _Planner1(vmax, amax, jmax)
-    hold = _holder(vmax, amax, jmax, lo, hi)
-    limited = math.isfinite(lo) and hi - lo < 1e6
-    # the loop reads single samples: from lists (a numpy scalar read costs several list reads);
-    # p_ref and guide change only where a multi-turn joint slips, and their lists with them
-    ref_l, guide_l = p_ref.tolist(), guide.tolist()
-    ref_src = (ref_l, np.asarray(v_ref, dtype=float).tolist(), np.asarray(a_ref, dtype=float).tolist())
-    guide_src = (guide_l, gd_v.tolist(), gd_a.tolist())
-    anchor_l = np.asarray(anchorable, dtype=bool).tolist()
-    wi = 0
-    while wi < len(W):
-        a, end = W[wi]
-        first_end = end
-        if a == 0 and start is not None:
-            p, v, acc = (float(x) for x in start)
-        else:
-            p, v, acc = float(out_p[a]), float(out_v[a]), float(out_a[a])
-        v = min(max(v, -vmax), vmax)
-        acc = min(max(acc, -amax), amax)
-        w = a
-        segs = []
-        caught = False
-        while w < K - 1:
-            while w >= end and wi + 1 < len(W) and W[wi + 1][0] <= w:
-                wi += 1  # the chain runs into the next window: one window
-                end = max(end, W[wi][1])
-            plan = None
-            p0, v0, a0 = p, v, acc
-            stop = end if w < end else (W[wi + 1][0] if wi + 1 < len(W) else K - 1)
-            for h in HORIZONS:  # the nearest waypoint it can reach exactly, else the farthest tried
-                nxt = _waypoint(w, h, stop, jump_after, jumps)
-                on_ref = nxt >= end
-                src_p, src_v, src_a = ref_src if on_ref else guide_src
-                tp = min(max(src_p[nxt], lo), hi)
-                tv, ta = hold(src_v[nxt], src_a[nxt], tp)
-                T = (nxt - w) * dt
-                traj = planner.plan(p, v, acc, tp, tv, ta, T)
-                if planner.arrival is not None:  # it arrives in another state than the one aimed at
-                    tv, ta = planner.arrival
-                reached = traj.duration <= T + 1e-9
-                plan = (nxt, on_ref, tp, tv, ta, traj, reached)
-                if reached or nxt >= stop:
-                    break
-            nxt, on_ref, tp, tv, ta, traj, reached = plan
-            if reached:
-                p, v, acc = tp, tv, ta
-            else:  # behind: head for the next waypoint's target as fast as the limits allow, re-plan there
-                nxt = _waypoint(w, 1, stop, jump_after, jumps)
-                on_ref = nxt >= end
-                src_p, src_v, src_a = ref_src if on_ref else guide_src
-                tp = min(max(src_p[nxt], lo), hi)
-                tv, ta = hold(src_v[nxt], src_a[nxt], tp)
-                # no sooner than the segment's time: a profile that arrived early would go on past its
-                # end at the target's acceleration, beyond the velocity limit
-                traj = planner.plan(p, v, acc, tp, tv, ta, (nxt - w) * dt)
-                reached = False
-                pp, vv, aa = traj.at_time((nxt - w) * dt)
-                p, v, acc = pp[0], vv[0], aa[0]
-            near = NEAR_STOP_RAD + vmax * (nxt - w) * dt  # (a long segment may pass closer on its way)
-            if limited and (min(p, p0) - lo < near or hi - max(p, p0) < near):
-                # near a stop every state a chain leaves must be able to stop before it (position,
-                # velocity and acceleration: ruckig's fastest stop from it stays inside); else it
-                # brakes now, from the state it started from (which could)
-                # (a state resting on a stop, a rounding error beyond it, may still leave it)
-                lo_ok, hi_ok = min(lo, p0) - STOP_SLACK_RAD, max(hi, p0) + STOP_SLACK_RAD
-                ext = traj.position_extrema[0]
-                safe = ext.min >= lo_ok and ext.max <= hi_ok
-                if safe:
-                    stop_ext = planner.brake(p, v, acc).position_extrema[0]
-                    safe = stop_ext.min >= lo_ok and stop_ext.max <= hi_ok
-                if not safe:
-                    traj = planner.brake(p0, v0, a0)
-                    reached = False
-                    tp, tv, ta = p0, 0.0, 0.0
-                    pp, vv, aa = traj.at_time((nxt - w) * dt)
-                    p, v, acc = pp[0], vv[0], aa[0]
-            segs.append((w, nxt - w, traj))
-            w = nxt
-            exact = on_ref and anchor_l[w] and tv == ref_src[1][w] and ta == ref_src[2][w] and tp == ref_l[w]
-            if reached and exact:
-                caught = True
-                break
-            aim = ref_l if w >= end else guide_l
-            if multi_turn and not reached and abs(p - aim[w]) > math.pi:
-                k = round((p - aim[w]) / TWO_PI)
-                shifted = p_ref[w:] + TWO_PI * k
-                if shifted.min() >= lo and shifted.max() <= hi:
-                    p_ref[w:] = shifted
-                    guide[w:] += TWO_PI * k
-                    out_p[w:] += TWO_PI * k
-                    ref_l[w:], guide_l[w:] = p_ref[w:].tolist(), guide[w:].tolist()
-                    result.slips.append((w, int(k)))
-        idx, sp, sv, sa = evaluate_segments(segs, dt)
-        if idx.size:
-            out_p[idx], out_v[idx], out_a[idx] = sp, sv, sa
-        out_p[w], out_v[w], out_a[w] = p, v, acc
-        if caught:
-            out_p[w], out_v[w], out_a[w] = p_ref[w], v_ref[w], a_ref[w]
-        replaced[a + 1:w + (0 if caught else 1)] = True
-        if a == 0 and start is not None:
-            replaced[0] = True
-            out_p[0], out_v[0], out_a[0] = start
-        if w > end or not caught:
-            result.late.append((a, first_end, w if caught else -1))
-        wi += 1
-        while wi < len(W) and W[wi][0] < w:
-            wi += 1  # overrun by the chain
-    return result
+DIRECT_MAX_WINDOW = 100  # [samples] and so are those whose transition would be longer than this
 
 
 # --- every joint: windows, guides, chains --------------------------------------------------------
@@ -423,10 +69,10 @@ def _direct(limits, pl, th, thd, thdd, s, e, cols, lo, hi, holdable, dt, reach=N
     if reach is not None:
         lo, hi = max(lo, s - reach), min(hi, e - 1 + reach)
     ok_idx = np.flatnonzero(holdable[lo:hi + 1][:, cols].all(axis=1)) + lo
-    planners = {j: _Planner1(pl.velocity[j], pl.acceleration[j], pl.jerk[j]) for j in cols}
+    planners = {j: SegmentPlanner(pl.velocity[j], pl.acceleration[j], pl.jerk[j]) for j in cols}
     for _ in range(60):
-        a = _next_anchor(ok_idx, max(lo, s - m), -1, lo, hi)
-        b = _next_anchor(ok_idx, min(hi, e - 1 + m), +1, lo, hi)
+        a = next_anchor(ok_idx, max(lo, s - m), -1, lo, hi)
+        b = next_anchor(ok_idx, min(hi, e - 1 + m), +1, lo, hi)
         T = (b - a) * dt
         miss = 0.0
         trajs = []
@@ -488,7 +134,7 @@ def _windows(limits, piece, gap_spans, th, thd, thdd, bad, jump, holdable, ancho
                     direct[j].append((a, b))
                 continue
             ga, gb, radius = choose_guide(th[:, cols], s, e - 1, lo, hi, dt, vmax[cols], amax[cols], jmax[cols])
-            ga, gb = _next_anchor(ok_all, ga, -1, lo, hi), _next_anchor(ok_all, gb, +1, lo, hi)
+            ga, gb = next_anchor(ok_all, ga, -1, lo, hi), next_anchor(ok_all, gb, +1, lo, hi)
             if trajs is not None and score is not None:
                 u0, u1 = min(a, ga), max(b, gb)
                 cand = th[u0:u1 + 1].copy()
@@ -569,44 +215,6 @@ def repair_reference(limits: Limits, piece, gap_spans, th, thd, thdd, bad, jump,
     return Repaired(out_p, out_v, out_a, replaced, slips, late)
 
 
-def stoppable(limits: Limits, p, v, a):
-    """(K, 3) bool: joint states (positions p, velocities v, accelerations a (K, 3)) from which the
-    fastest stop under the planning limits ends before the stop they move toward, with room to spare
-    (a chain starts and ends only on such states, so a chain that must brake from one stays inside).
-    The stopping distance: the acceleration toward the motion ramped to 0 at the jerk limit, then a
-    jerk-limited brake at the acceleration limit (an upper bound of ruckig's)."""
-    pl = planning_limits(limits)
-    amax, jmax = pl.acceleration, np.where(np.isfinite(pl.jerk), pl.jerk, 1e12)
-    direction = np.where(v != 0.0, np.sign(v), np.sign(a))
-    speed = np.abs(v)
-    push = np.maximum(a * direction, 0.0)  # acceleration toward the motion
-    t1 = push / jmax
-    v1 = speed + 0.5 * push * t1
-    d = speed * t1 + push * t1 * t1 / 3.0 + v1 * v1 / (2.0 * amax) + v1 * amax / jmax
-    room = np.where(direction > 0.0, limits.high - p, np.where(direction < 0.0, p - limits.low, np.inf))
-    return d <= STOP_BRAKE_FRACTION * np.maximum(room, 0.0) + (d == 0.0)
-
-
-def _start_state(limits: Limits, p, v, a):
-    """The state (p, v, a) (3,) each a chain starts from at sample 0 when the log's first state
-    (p, v, a) moves faster than the limits hold or than the joints could stop before a stop:
-    its rates clipped as a chain's targets are (_holder), and slowed until it can (stoppable)."""
-    pl = planning_limits(limits)
-    out_v, out_a = np.empty(3), np.empty(3)
-    for j in range(3):
-        hold = _holder(float(pl.velocity[j]), float(pl.acceleration[j]), float(pl.jerk[j]), float(limits.low[j]),
-                       float(limits.high[j]))
-        out_v[j], out_a[j] = hold(float(v[j]), float(a[j]), float(p[j]))
-    p = np.array(p, dtype=float)
-    for _ in range(100):  # close to a stop the jerk limit, not the acceleration, sets how soon it stops
-        slow = ~stoppable(limits, p[None], out_v[None], out_a[None])[0]
-        if not slow.any():
-            break
-        out_v[slow] *= 0.8
-        out_a[slow] = 0.0
-    return p, out_v, out_a
-
-
 def make_feasible(limits: Limits, piece, gap_spans, th, thd, thdd, code, lock, dt, multi_turn, score=None) -> Repaired:
     """The whole step: the reference th, thd, thdd (K, 3) with its feasibility `code` (K, 3) under
     `limits`, smoothed where a rate limit breaks (zero_phase.smooth_reference; near the lock,
@@ -637,7 +245,7 @@ def make_feasible(limits: Limits, piece, gap_spans, th, thd, thdd, code, lock, d
     if not holdable[0].all():  # the first sample moves faster than the limits hold: start clipped
         bad[0] |= ~holdable[0]
         anchorable[0] = False
-        start_state = _start_state(limits, sp[0], sv[0], sa[0])
+        start_state = stoppable_start(limits, sp[0], sv[0], sa[0])
     fixed = np.zeros(th.shape, dtype=bool)
     if (bad[:, [0, 2]].any(axis=1) & (lock != 0)).any():
         sp, sv, sa, pair = repair_lock_passes(limits, sp, sv, sa, bad, anchorable, lock, dt)
