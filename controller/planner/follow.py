@@ -166,14 +166,20 @@ def attitude_score(gimbal, q_ref, boresight, aim=None):
     return score
 
 
+def _codes_and_lock(planner, ref, th, thd, thdd):
+    """The feasibility codes (K, 3) of the joint reference th, thd, thdd under the planner's inner
+    limits, and its side of the lock (K,) (smoothing.lock_side, 0 in gaps)."""
+    code = piece_codes(inner_limits(planner.limits), ref.piece, th, thd, thdd, 1.0 / planner.rate_hz)
+    lock = lock_side(planner.gimbal, th, COUPLE_MARGIN_DEG)
+    lock[~ref.valid] = 0
+    return code, lock
+
+
 def _speed_on_branch(planner, ref, start_theta, multi_turn, cap, plan_error_deg, plan_errors_deg):
     """exact_speed.max_exact_speed of the log's reference that never changes branch at a pass by
     the lock (joints_on_grid with through_lock False)."""
-    limits = inner_limits(planner.limits)
     th, thd, thdd, projected, _ = joints_on_grid(planner, ref, start_theta, through_lock=False)
-    code = piece_codes(limits, ref.piece, th, thd, thdd, 1.0 / planner.rate_hz)
-    lock = lock_side(planner.gimbal, th, COUPLE_MARGIN_DEG)
-    lock[~ref.valid] = 0
+    code, lock = _codes_and_lock(planner, ref, th, thd, thdd)
     return max_exact_speed(planner, ref, th, thd, thdd, code, lock, projected, multi_turn, cap, plan_error_deg,
                            plan_errors_deg)
 
@@ -233,9 +239,7 @@ def follow(planner, times, quats, start_theta=None, max_speed: float = 1.0):
     dt = 1.0 / rate
     ref, th, thd, thdd, projected, changes = joint_reference(planner, times, quats, start_theta)
     K = ref.n
-    code = piece_codes(limits, ref.piece, th, thd, thdd, dt)
-    lock = lock_side(gimbal, th, COUPLE_MARGIN_DEG)
-    lock[~ref.valid] = 0
+    code, lock = _codes_and_lock(planner, ref, th, thd, thdd)
     multi_turn = (limits.high - limits.low) > MULTI_TURN_SPAN_RAD
     gap_spans = [(g.before, g.after) for g in ref.gaps]
     aim = None if planner.boresight is None else _Aim(ref.q, planner.boresight)

@@ -215,6 +215,15 @@ def repair_reference(limits: Limits, piece, gap_spans, th, thd, thdd, bad, jump,
     return Repaired(out_p, out_v, out_a, replaced, slips, late)
 
 
+def _anchors(limits: Limits, code, sp, sv, sa, valid):
+    """(holdable, anchorable, bad) (K, 3) bool of the reference sp, sv, sa with feasibility `code`:
+    states inside the rate limits that can still stop before their stops; those of them that are
+    feasible, where a window may start or end; the infeasible samples (`valid` (K, 1): in a piece)."""
+    tv, ta = target_rates(planning_limits(limits), sv, sa)
+    holdable = (tv == sv) & (ta == sa) & stoppable(limits, sp, sv, sa)
+    return holdable, (code == OK) & holdable & valid, (code != OK) & valid
+
+
 def make_feasible(limits: Limits, piece, gap_spans, th, thd, thdd, code, lock, dt, multi_turn, score=None) -> Repaired:
     """The whole step: the reference th, thd, thdd (K, 3) with its feasibility `code` (K, 3) under
     `limits`, smoothed where a rate limit breaks (zero_phase.smooth_reference; near the lock,
@@ -234,13 +243,9 @@ def make_feasible(limits: Limits, piece, gap_spans, th, thd, thdd, code, lock, d
     if outward.any():
         sv, sa = np.where(outward, 0.0, sv), np.where(outward, 0.0, sa)
         smoothed = smoothed | outward
+    if smoothed.any():
         code = piece_codes(limits, piece, sp, sv, sa, dt)
-    elif smoothed.any():
-        code = piece_codes(limits, piece, sp, sv, sa, dt)
-    tv, ta = target_rates(planning_limits(limits), sv, sa)
-    holdable = (tv == sv) & (ta == sa) & stoppable(limits, sp, sv, sa)
-    anchorable = (code == OK) & holdable & valid
-    bad = (code != OK) & valid
+    holdable, anchorable, bad = _anchors(limits, code, sp, sv, sa, valid)
     start_state = None
     if not holdable[0].all():  # the first sample moves faster than the limits hold: start clipped
         bad[0] |= ~holdable[0]
@@ -252,10 +257,7 @@ def make_feasible(limits: Limits, piece, gap_spans, th, thd, thdd, code, lock, d
         if pair.any():
             fixed[pair, 0] = fixed[pair, 2] = True
             code = piece_codes(limits, piece, sp, sv, sa, dt)
-            tv, ta = target_rates(planning_limits(limits), sv, sa)
-            holdable = (tv == sv) & (ta == sa) & stoppable(limits, sp, sv, sa)
-            anchorable = (code == OK) & holdable & valid
-            bad = (code != OK) & valid
+            holdable, anchorable, bad = _anchors(limits, code, sp, sv, sa, valid)
             if start_state is not None:
                 bad[0] |= ~holdable[0]
                 anchorable[0] = False

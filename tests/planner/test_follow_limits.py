@@ -29,6 +29,19 @@ def test_a_followed_hand_held_log_keeps_every_limit(rigs, rig_name, kind):
     assert max(w[0] for w in worst) <= 1.005, max(worst, key=lambda w: w[0])
 
 
+def _rolling(rig, t, roll):
+    """The camera gimbal's attitudes with its roll joint at `roll` (n,) rad over times t, yaw and
+    tilt held (20 and 10 deg)."""
+    held = np.full_like(t, np.radians(20.0)), np.full_like(t, np.radians(10.0))
+    return rig.gimbal.forward(np.stack((held[0], roll, held[1]), axis=1))
+
+
+def _assert_inside(traj, limits, case):
+    usage = measure(traj, limits)
+    assert not usage.position_miss.any(), (case, np.degrees(usage.position_miss))
+    assert usage.worst() <= 1.005, (case, usage)
+
+
 def test_a_log_that_starts_heading_into_a_stop_stops_before_it(rigs):
     # the log's first sample is a few degrees from the camera's roll stop and moving toward it,
     # faster than the joint could stop there: the plan starts from the fastest state it can still
@@ -39,12 +52,8 @@ def test_a_log_that_starts_heading_into_a_stop_stops_before_it(rigs):
         room, rate, accel = rng.uniform(1.0, 6.0), rng.uniform(60.0, 200.0), rng.uniform(0.0, 1500.0)
         t = np.arange(0.0, 2.0, 0.004)
         roll = np.maximum(np.radians(-45.0 + room - rate * t - 0.5 * accel * t * t), np.radians(-80.0))
-        q = rig.gimbal.forward(np.stack((np.full_like(t, np.radians(20.0)), roll, np.full_like(t, np.radians(10.0))), axis=1))
-        traj, _ = planner.follow(t, q)
-        usage = measure(traj, rig.limits)
-        case = (room, rate, accel)
-        assert not usage.position_miss.any(), (case, np.degrees(usage.position_miss))
-        assert usage.worst() <= 1.005, (case, usage)
+        traj, _ = planner.follow(t, _rolling(rig, t, roll))
+        _assert_inside(traj, rig.limits, (room, rate, accel))
 
 
 def test_a_capture_gap_that_begins_as_the_log_runs_at_a_stop_is_bridged_inside_it(rigs):
@@ -61,10 +70,6 @@ def test_a_capture_gap_that_begins_as_the_log_runs_at_a_stop_is_bridged_inside_i
         keep = (np.degrees(roll) < cut) | (t > lost + gap)
         roll = np.where(t > lost + gap, np.radians(20.0), roll)
         t, roll = t[keep], roll[keep]
-        q = rig.gimbal.forward(np.stack((np.full_like(t, 0.3), roll, np.full_like(t, 0.2)), axis=1))
-        traj, report = planner.follow(t, q)
-        usage = measure(traj, rig.limits)
-        case = (rate, cut, gap)
-        assert len(report.gaps_bridged) == 1, case
-        assert not usage.position_miss.any(), (case, np.degrees(usage.position_miss))
-        assert usage.worst() <= 1.005, (case, usage)
+        traj, report = planner.follow(t, _rolling(rig, t, roll))
+        assert len(report.gaps_bridged) == 1, (rate, cut, gap)
+        _assert_inside(traj, rig.limits, (rate, cut, gap))
