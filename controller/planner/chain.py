@@ -7,7 +7,9 @@ its target as fast as the limits allow) and the next one starts from where it go
 chain has not caught the reference by its end goes on after it, aiming at the reference itself,
 until it has (the catch-up after a gap whose bridge cannot fit, or after a stretch too fast to
 follow). A joint that spans many turns slips whole turns while it is more than half a turn behind:
-it aims at the nearest copy of its guide or reference, never unwinding what it lost. Near a stop a
+it aims at the nearest copy of its guide or reference, never unwinding what it lost; more than a
+quarter turn behind, it takes another turn of its reference where a chase of that copy over the
+next LOOKAHEAD samples clearly costs less error (sooner_turn: a swing about to come round to it). Near a stop a
 chain leaves only states it can still stop from before the stop, and starts only from such states.
 
 Every segment keeps the velocity limit and the planning fractions of the acceleration and jerk
@@ -28,7 +30,7 @@ from controller.planner.limits import Limits
 from controller.planner.transitions import RATE_MARGIN, planning_limits
 
 __all__ = ["chain_joint", "JointWindows", "ChainResult", "CHAIN_STEP", "SegmentPlanner", "evaluate_segments", "holder",
-           "next_anchor", "stoppable", "stoppable_start", "STOP_SLACK_RAD"]
+           "next_anchor", "stoppable", "stoppable_start", "sooner_turn", "STOP_SLACK_RAD"]
 
 CHAIN_STEP = 4  # [samples] between the waypoints of a chain
 HORIZONS = (1, 2, 4)
@@ -36,6 +38,10 @@ STOP_BRAKE_FRACTION = 0.5  # chains aim only at states that can stop before a st
 NEAR_STOP_RAD = 0.5  # [rad] within this of a stop a chain checks that it can still stop before it
 STOP_SLACK_RAD = 1e-9  # [rad] rounding allowed at a stop (the planning limits sit inside the rig's)
 TWO_PI = 2.0 * math.pi
+LOOK_BEHIND_RAD = 0.5 * math.pi  # [rad] a multi-turn joint this far behind asks which turn it meets soonest
+LOOKAHEAD = 400  # [samples] how far ahead it looks
+SIM_STRIDE = 2  # [samples] the step of the chases it compares
+SOONER_FRACTION = 0.4  # another turn only when chasing it costs this much less
 
 
 @dataclass
@@ -241,6 +247,44 @@ def _waypoint(w: int, h: int, stop: int, jump_after: dict, jumps: _Jumps) -> int
     return nxt
 
 
+def sooner_turn(p: float, v: float, a: float, target, dt: float, vmax: float, amax: float, jmax: float):
+    """(k, samples to hold it): the whole turns k in (-1, 0, 1) for a multi-turn joint in state
+    (p, v, a) [rad, rad/s, rad/s^2] behind the positions it aims at over the next samples (target (H,), sample i at
+    (i + 1) dt): the copy target + 2 pi k that a chase at the velocity, acceleration and jerk
+    limits (vmax, amax, jmax; braking to arrive) follows with clearly less error over them than the copy it is
+    behind (a joint behind a swing about to come round to it waits for it on another turn instead
+    of chasing it); (0, 0) when none does."""
+    H = target.shape[0]
+    if H < 2:
+        return 0, 0
+    step = SIM_STRIDE
+    h = step * dt
+    dj = jmax * h
+    pts = target[step - 1::step].tolist()
+    best_k, best_cost = 0, None
+    for k in (0, -1, 1):
+        shift = TWO_PI * k
+        x, xv, xa, cost = p, v, a, 0.0
+        for c in pts:
+            e = c + shift - x
+            want = min(vmax, math.sqrt(2.0 * amax * abs(e)))
+            want = want if e > 0.0 else -want
+            ask = min(max((want - xv) / h, -amax), amax)
+            xa += min(max(ask - xa, -dj), dj)
+            xv += xa * h
+            x += xv * h
+            d = (c - x) % TWO_PI
+            d = min(d, TWO_PI - d)
+            cost += d * d
+        if best_cost is None:
+            cost0 = best_cost = cost
+        elif cost < best_cost:
+            best_k, best_cost = k, cost
+    if best_k and best_cost <= SOONER_FRACTION * cost0:
+        return best_k, H
+    return 0, 0
+
+
 def chain_joint(limits: Limits, j: int, p_ref, v_ref, a_ref, guide, anchorable, windows: JointWindows, dt,
                 multi_turn: bool, start=None) -> ChainResult:
     """Joint j's output over the log (see the module docstring). p_ref, v_ref, a_ref (K,) its
@@ -273,6 +317,9 @@ def chain_joint(limits: Limits, j: int, p_ref, v_ref, a_ref, guide, anchorable, 
     guide_src = (guide_l, gd_v.tolist(), gd_a.tolist())
     anchor_l = np.asarray(anchorable, dtype=bool).tolist()
     wi = 0
+    # after a turn taken by sooner_turn: no other turn, and the reference aimed at, not the
+    # guide, before these samples
+    turned = chase = 0
     while wi < len(W):
         a, end = W[wi]
         first_end = end
@@ -292,10 +339,11 @@ def chain_joint(limits: Limits, j: int, p_ref, v_ref, a_ref, guide, anchorable, 
             plan = None
             p0, v0, a0 = p, v, acc
             stop = end if w < end else (W[wi + 1][0] if wi + 1 < len(W) else K - 1)
+            first = None  # the nearest waypoint's plan (the one a segment that is behind follows)
             for h in HORIZONS:  # the nearest waypoint it can reach exactly, else the farthest tried
                 nxt = _waypoint(w, h, stop, jump_after, jumps)
                 on_ref = nxt >= end
-                src_p, src_v, src_a = ref_src if on_ref else guide_src
+                src_p, src_v, src_a = ref_src if on_ref or w < chase else guide_src
                 tp = min(max(src_p[nxt], lo), hi)
                 tv, ta = hold(src_v[nxt], src_a[nxt], tp)
                 T = (nxt - w) * dt
@@ -304,21 +352,17 @@ def chain_joint(limits: Limits, j: int, p_ref, v_ref, a_ref, guide, anchorable, 
                     tv, ta = planner.arrival
                 reached = traj.duration <= T + 1e-9
                 plan = (nxt, on_ref, tp, tv, ta, traj, reached)
+                if first is None:
+                    first = (nxt, on_ref, traj)
                 if reached or nxt >= stop:
                     break
             nxt, on_ref, tp, tv, ta, traj, reached = plan
             if reached:
                 p, v, acc = tp, tv, ta
             else:  # behind: head for the next waypoint's target as fast as the limits allow, re-plan there
-                nxt = _waypoint(w, 1, stop, jump_after, jumps)
-                on_ref = nxt >= end
-                src_p, src_v, src_a = ref_src if on_ref else guide_src
-                tp = min(max(src_p[nxt], lo), hi)
-                tv, ta = hold(src_v[nxt], src_a[nxt], tp)
-                # no sooner than the segment's time: a profile that arrived early would go on past its
-                # end at the target's acceleration, beyond the velocity limit
-                traj = planner.plan(p, v, acc, tp, tv, ta, (nxt - w) * dt)
-                reached = False
+                # (its plan took no less than the segment's time: a profile that arrived early would
+                # go on past its end at the target's acceleration, beyond the velocity limit)
+                nxt, on_ref, traj = first
                 pp, vv, aa = traj.at_time((nxt - w) * dt)
                 p, v, acc = pp[0], vv[0], aa[0]
             near = NEAR_STOP_RAD + vmax * (nxt - w) * dt  # (a long segment may pass closer on its way)
@@ -345,9 +389,19 @@ def chain_joint(limits: Limits, j: int, p_ref, v_ref, a_ref, guide, anchorable, 
             if reached and exact:
                 caught = True
                 break
-            aim = ref_l if w >= end else guide_l
-            if multi_turn and not reached and abs(p - aim[w]) > math.pi:
-                k = round((p - aim[w]) / TWO_PI)
+            aim = ref_l if w >= end or w < chase else guide_l
+            k = 0
+            if multi_turn and w >= turned:
+                if not reached and abs(p - aim[w]) > math.pi:
+                    k = round((p - aim[w]) / TWO_PI)
+                elif abs(p - ref_l[w]) > LOOK_BEHIND_RAD:
+                    # a reference spinning faster than the joint may come round to it sooner on
+                    # another turn: then the joint takes that turn and heads for the reference itself
+                    # (and keeps to it until it should have met it)
+                    k, meet = sooner_turn(p, v, acc, p_ref[w + 1:w + 1 + LOOKAHEAD], dt, vmax, amax, jmax)
+                    if k:  # (it may catch the reference only after the window, where it is feasible)
+                        turned = chase = w + meet
+            if k:
                 shifted = p_ref[w:] + TWO_PI * k
                 if shifted.min() >= lo and shifted.max() <= hi:
                     p_ref[w:] = shifted

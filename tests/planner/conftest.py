@@ -1,5 +1,7 @@
-"""Fixtures of the planner's tests: the bundled rigs with their planners."""
+"""Fixtures of the planner's tests: the bundled rigs with their planners, and the causal baseline."""
 from __future__ import annotations
+
+import importlib.util
 
 import pytest
 
@@ -15,3 +17,12 @@ def rigs(project_root):
         rig = load_rig(project_root / f"config/{name}.toml")
         out[name] = (rig, Planner.from_config(rig))
     return out
+
+
+@pytest.fixture(scope="session")
+def causal(project_root):
+    """bench/causal_follower.py, the causal baseline a followed log is measured against (issue 12)."""
+    spec = importlib.util.spec_from_file_location("causal_follower", project_root / "bench" / "causal_follower.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module

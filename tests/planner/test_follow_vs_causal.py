@@ -1,7 +1,6 @@
 """With the whole log known, the plan is never worse than a follower that sees only the present
 (issue 12, point 2; DESIGN "The singularity" 3): against bench/causal_follower.py's baseline, on
 generated hand-held logs and the real ones, RMS and p99 attitude error on the log's own clock."""
-import importlib.util
 
 import numpy as np
 import pytest
@@ -10,14 +9,6 @@ from controller.config import load_rig
 from controller.logs import read_attitude_log
 from controller.planner import Planner
 from sim.sensor_logs import sensor_log
-
-
-@pytest.fixture(scope="module")
-def causal(project_root):
-    spec = importlib.util.spec_from_file_location("causal_follower", project_root / "bench" / "causal_follower.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
 
 
 def _figures(causal, rig, times, quats):
