@@ -9,8 +9,9 @@ until it has (the catch-up after a gap whose bridge cannot fit, or after a stret
 follow). A joint that spans many turns slips whole turns while it is more than half a turn behind:
 it aims at the nearest copy of its guide or reference, never unwinding what it lost; more than a
 quarter turn behind, it takes another turn of its reference where a chase of that copy over the
-next LOOKAHEAD samples clearly costs less error (sooner_turn: a swing about to come round to it). Near a stop a
-chain leaves only states it can still stop from before the stop, and starts only from such states.
+next LOOKAHEAD samples clearly costs less error (sooner_turn: a swing about to come round to it).
+Near a stop a chain leaves only states it can still stop from before the stop, and starts only
+from such states.
 
 Every segment keeps the velocity limit and the planning fractions of the acceleration and jerk
 limits (transitions.planning_limits), so the quintic interpolation of the control-rate samples,
@@ -38,10 +39,10 @@ STOP_BRAKE_FRACTION = 0.5  # chains aim only at states that can stop before a st
 NEAR_STOP_RAD = 0.5  # [rad] within this of a stop a chain checks that it can still stop before it
 STOP_SLACK_RAD = 1e-9  # [rad] rounding allowed at a stop (the planning limits sit inside the rig's)
 TWO_PI = 2.0 * math.pi
-LOOK_BEHIND_RAD = 0.5 * math.pi  # [rad] a multi-turn joint this far behind asks which turn it meets soonest
-LOOKAHEAD = 400  # [samples] how far ahead it looks
+LOOK_BEHIND_RAD = 0.5 * math.pi  # [rad] a multi-turn joint this far behind asks which turn to chase
+LOOKAHEAD = 400  # [samples] over how many samples ahead it compares the chases
 SIM_STRIDE = 2  # [samples] the step of the chases it compares
-SOONER_FRACTION = 0.4  # another turn only when chasing it costs this much less
+SOONER_FRACTION = 0.4  # another turn only where chasing it costs at most this fraction of the error
 
 
 @dataclass
@@ -248,10 +249,11 @@ def _waypoint(w: int, h: int, stop: int, jump_after: dict, jumps: _Jumps) -> int
 
 
 def sooner_turn(p: float, v: float, a: float, target, dt: float, vmax: float, amax: float, jmax: float):
-    """(k, samples to hold it): the whole turns k in (-1, 0, 1) for a multi-turn joint in state
-    (p, v, a) [rad, rad/s, rad/s^2] behind the positions it aims at over the next samples (target (H,), sample i at
-    (i + 1) dt): the copy target + 2 pi k that a chase at the velocity, acceleration and jerk
-    limits (vmax, amax, jmax; braking to arrive) follows with clearly less error over them than the copy it is
+    """(k, samples to keep to it): the whole turns k in (-1, 0, 1) for a multi-turn joint in state
+    (p, v, a) [rad, rad/s, rad/s^2] behind the positions it aims at over the next samples (target
+    (H,), sample i at (i + 1) dt): the copy target + 2 pi k that a chase at the velocity,
+    acceleration and jerk limits (vmax, amax, jmax; braking to arrive) follows with at most
+    SOONER_FRACTION of the squared error (wrapped to half a turn) of a chase of the copy it is
     behind (a joint behind a swing about to come round to it waits for it on another turn instead
     of chasing it); (0, 0) when none does."""
     H = target.shape[0]
@@ -317,12 +319,12 @@ def chain_joint(limits: Limits, j: int, p_ref, v_ref, a_ref, guide, anchorable, 
     guide_src = (guide_l, gd_v.tolist(), gd_a.tolist())
     anchor_l = np.asarray(anchorable, dtype=bool).tolist()
     wi = 0
-    # after a turn taken by sooner_turn: no other turn, and the reference aimed at, not the
-    # guide, before these samples
-    turned = chase = 0
     while wi < len(W):
         a, end = W[wi]
         first_end = end
+        # after a turn taken by sooner_turn in this chain: no other turn, and the reference aimed
+        # at, not the guide, before these samples
+        turned = chase = 0
         if a == 0 and start is not None:
             p, v, acc = (float(x) for x in start)
         else:
@@ -390,20 +392,21 @@ def chain_joint(limits: Limits, j: int, p_ref, v_ref, a_ref, guide, anchorable, 
                 caught = True
                 break
             aim = ref_l if w >= end or w < chase else guide_l
-            k = 0
+            k = keep = 0
             if multi_turn and w >= turned:
                 if not reached and abs(p - aim[w]) > math.pi:
                     k = round((p - aim[w]) / TWO_PI)
                 elif abs(p - ref_l[w]) > LOOK_BEHIND_RAD:
                     # a reference spinning faster than the joint may come round to it sooner on
-                    # another turn: then the joint takes that turn and heads for the reference itself
-                    # (and keeps to it until it should have met it)
-                    k, meet = sooner_turn(p, v, acc, p_ref[w + 1:w + 1 + LOOKAHEAD], dt, vmax, amax, jmax)
-                    if k:  # (it may catch the reference only after the window, where it is feasible)
-                        turned = chase = w + meet
+                    # another turn: then the joint takes that turn and heads for the reference itself,
+                    # keeping to it over the samples compared (it may catch the reference only after
+                    # the window, where the reference is feasible)
+                    k, keep = sooner_turn(p, v, acc, p_ref[w + 1:w + 1 + LOOKAHEAD], dt, vmax, amax, jmax)
             if k:
                 shifted = p_ref[w:] + TWO_PI * k
                 if shifted.min() >= lo and shifted.max() <= hi:
+                    if keep:
+                        turned = chase = w + keep
                     p_ref[w:] = shifted
                     guide[w:] += TWO_PI * k
                     out_p[w:] += TWO_PI * k
