@@ -86,8 +86,17 @@ def _freeze(page, on: bool):
         box.click()
 
 
+GUI_SEND_S = 0.5  # ten times viser's GUI message throttle (50 ms), for a busy machine
+
+
 def _fill(page, label: str, value: str):
+    """Type `value` into the page's field `label`, then let the page send it. viser's client sends
+    GUI updates through one throttled sender (ControlPanel/Generated.tsx, 50 ms) that holds a single
+    pending message, so an update typed into another field within 50 ms replaces one not yet sent,
+    and a button click may overtake it: two fields typed back to back, faster than a person can,
+    lost the first (seen once in CI: the heading never reached the server, the pitch did)."""
     page.get_by_label(label).fill(value)
+    page.wait_for_timeout(1000 * GUI_SEND_S)
 
 
 def test_a_target_set_from_the_page_moves_the_rig(browser, served):
