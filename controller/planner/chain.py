@@ -318,6 +318,10 @@ def chain_joint(limits: Limits, j: int, p_ref, v_ref, a_ref, guide, anchorable, 
     ref_src = (ref_l, np.asarray(v_ref, dtype=float).tolist(), np.asarray(a_ref, dtype=float).tolist())
     guide_src = (guide_l, gd_v.tolist(), gd_a.tolist())
     anchor_l = np.asarray(anchorable, dtype=bool).tolist()
+    # every window's segments are sampled at once at the end (one vectorised pass, not one per
+    # window), then the states each chain ended on are set: a later window starts from its own
+    # first sample, never from a sample of a segment, and a slip shifts only samples not yet chained
+    segs, ends = [], []
     wi = 0
     while wi < len(W):
         a, end = W[wi]
@@ -332,7 +336,6 @@ def chain_joint(limits: Limits, j: int, p_ref, v_ref, a_ref, guide, anchorable, 
         v = min(max(v, -vmax), vmax)
         acc = min(max(acc, -amax), amax)
         w = a
-        segs = []
         caught = False
         while w < K - 1:
             while w >= end and wi + 1 < len(W) and W[wi + 1][0] <= w:
@@ -412,21 +415,21 @@ def chain_joint(limits: Limits, j: int, p_ref, v_ref, a_ref, guide, anchorable, 
                     out_p[w:] += TWO_PI * k
                     ref_l[w:], guide_l[w:] = p_ref[w:].tolist(), guide[w:].tolist()
                     result.slips.append((w, int(k)))
-        idx, sp, sv, sa = evaluate_segments(segs, dt)
-        if idx.size:
-            out_p[idx], out_v[idx], out_a[idx] = sp, sv, sa
-        out_p[w], out_v[w], out_a[w] = p, v, acc
-        if caught:
-            out_p[w], out_v[w], out_a[w] = p_ref[w], v_ref[w], a_ref[w]
+        ends.append((w, (p_ref[w], v_ref[w], a_ref[w]) if caught else (p, v, acc)))
         replaced[a + 1:w + (0 if caught else 1)] = True
         if a == 0 and start is not None:
             replaced[0] = True
-            out_p[0], out_v[0], out_a[0] = start
+            ends.append((0, start))
         if w > end or not caught:
             result.late.append((a, first_end, w if caught else -1))
         wi += 1
         while wi < len(W) and W[wi][0] < w:
             wi += 1  # overrun by the chain
+    idx, sp, sv, sa = evaluate_segments(segs, dt)
+    if idx.size:
+        out_p[idx], out_v[idx], out_a[idx] = sp, sv, sa
+    for k, (pk, vk, ak) in ends:
+        out_p[k], out_v[k], out_a[k] = pk, vk, ak
     return result
 
 

@@ -24,7 +24,7 @@ from controller.planner.feasibility import (BIG_JUMP_RAD, JUMP, JUMP_TOLERANCE_R
 from controller.planner.feasibility import piece_codes
 from controller.planner.joint_trajectory import hermite_eval, peak_interval_jerk
 from controller.planner.limits import Limits
-from controller.planner.repair import make_feasible, runs, split_sums
+from controller.planner.repair import batch_costs, make_feasible, runs
 from controller.planner.smoothing import COUPLE_MARGIN_DEG, RADII, lock_side
 from controller.planner.transitions import RATE_MARGIN
 from controller.rotation import angle_between, slerp
@@ -89,11 +89,12 @@ def _scaled(limits: Limits, speed: float) -> Limits:
     return Limits(limits.position, limits.velocity / speed, limits.acceleration / speed ** 2, limits.jerk / speed ** 3)
 
 
-def _attitude_costs(gimbal, thetas, q_ref):
-    """For each candidate joints theta (m, 3) of `thetas`, its sum of squared attitude errors
-    [rad^2] against q_ref (m, 4): the candidates through the kinematics together."""
-    n = len(thetas)
-    return split_sums(angle_between(gimbal.forward(np.concatenate(thetas)), np.tile(q_ref, (n, 1))) ** 2, n)
+def _attitude_score(gimbal, q_ref):
+    """A repair's score (repair.batch_costs): each candidate's sum of squared attitude errors
+    [rad^2] against q_ref (K, 4) (a function returning it: the rows of the grid it is asked for)."""
+    def sq_errors(theta, rows):
+        return (angle_between(gimbal.forward(theta), q_ref()[rows]) ** 2,)
+    return lambda batch: batch_costs(batch, sq_errors)
 
 
 class _Stretch:
@@ -105,9 +106,8 @@ class _Stretch:
         self.code, self.lock = code, lock
         gimbal, q_ref = planner.gimbal, ref.q
 
-        def score(thetas, part):  # the slice's own attitude error (a sum of squares) of each candidate repair
-            return _attitude_costs(gimbal, thetas, q_ref[self.offset + part.start:self.offset + part.stop])
-        self.score = score
+        # the slice's own attitude error of each candidate repair
+        self.score = _attitude_score(gimbal, lambda: q_ref[self.offset:])
         self.offset = 0
         self.multi_turn = multi_turn
         self.gaps = [(g.before, g.after) for g in ref.gaps]
@@ -173,10 +173,9 @@ class _Stretch:
         q_ref = slerp(self.ref.q[a + i], self.ref.q[a + i + 1], (tau - self.ref.t[a + i]) / self.dt)
         gimbal = self.planner.gimbal
 
-        def score(thetas, part):
-            return _attitude_costs(gimbal, thetas, q_ref[part])
         try:
-            out = make_feasible(lim, piece, [], p, v, acc, code, lock, self.dt, self.multi_turn, score)
+            out = make_feasible(lim, piece, [], p, v, acc, code, lock, self.dt, self.multi_turn,
+                                _attitude_score(gimbal, lambda: q_ref))
         except ValueError:
             return float("inf")
         return float(np.degrees(angle_between(gimbal.forward(out.p), q_ref)).max())

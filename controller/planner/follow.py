@@ -36,7 +36,7 @@ from controller.planner.feasibility import CODE_NAMES, POSITION, inner_limits, p
 from controller.planner.joint_trajectory import JointTrajectory, measure
 from controller.planner.projection import project_into_limits
 from controller.planner.reference import grid_reference, reference_rates
-from controller.planner.repair import make_feasible, runs, split_sums
+from controller.planner.repair import batch_costs, make_feasible, runs
 from controller.planner.report import BoundWindow, PlanReport
 from controller.planner.smoothing import COUPLE_MARGIN_DEG, lock_side
 from controller.planner.threads import one_blas_thread
@@ -147,23 +147,22 @@ def _pointing_deg(q, aim_ref, boresight):
 
 
 def attitude_score(gimbal, q_ref, boresight, aim=None):
-    """score(thetas, slice) -> for each theta (m, 3) of the tuple `thetas` (candidate repairs of the
-    same samples), the sum of squared attitude errors [rad^2] of joints theta against q_ref[slice],
-    plus the squared pointing errors of the boresight where the rig has one (`aim`: the log's
-    boresight directions, a callable returning (K, 3), made here when None). The candidates go
-    through the kinematics together (one call, not one each)."""
+    """score(batch) -> for each item (thetas, slice) of the list `batch`, and each theta (m, 3) of
+    the tuple `thetas` (candidate repairs of the slice's samples), the sum of squared attitude
+    errors [rad^2] of joints theta against q_ref[slice], plus the squared pointing errors of the
+    boresight where the rig has one (`aim`: the log's boresight directions, a callable returning
+    (K, 3), made here when None). Every candidate of the batch goes through the kinematics in one
+    call (repair.batch_costs)."""
     if boresight is not None and aim is None:
         aim = _Aim(q_ref, boresight)
 
-    def score(thetas, sl):
-        n = len(thetas)
-        q = gimbal.forward(np.concatenate(thetas))
-        cost = split_sums(chord_angle(q, np.tile(q_ref[sl], (n, 1))) ** 2, n)
+    def sq_errors(theta, rows):
+        q = gimbal.forward(theta)
+        attitude = chord_angle(q, q_ref[rows]) ** 2
         if boresight is None:
-            return cost
-        pointing = split_sums(np.radians(_pointing_deg(q, np.tile(aim()[sl], (n, 1)), boresight)) ** 2, n)
-        return tuple(c + p for c, p in zip(cost, pointing))
-    return score
+            return (attitude,)
+        return attitude, np.radians(_pointing_deg(q, aim()[rows], boresight)) ** 2
+    return lambda batch: batch_costs(batch, sq_errors)
 
 
 def _codes_and_lock(planner, ref, th, thd, thdd):

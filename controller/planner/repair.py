@@ -20,7 +20,7 @@ from controller.planner.smoothing import blend_weights, choose_guide, smooth_run
 from controller.planner.transitions import ACC_PLANNING_FRACTION, JERK_PLANNING_FRACTION, planning_limits, target_rates
 from controller.planner.zero_phase import smooth_reference
 
-__all__ = ["repair_reference", "Repaired", "runs", "make_feasible", "split_sums"]
+__all__ = ["repair_reference", "Repaired", "runs", "make_feasible", "batch_costs"]
 
 DIRECT_REACH = 120  # [samples] a stretch is crossed by one transition when one fits this far around it
 JUMP_REACH = 600  # [samples] how far around a discontinuity its transition may reach
@@ -31,11 +31,19 @@ DIRECT_MAX_WINDOW = 100  # [samples] and so are those whose transition would be 
 # --- every joint: windows, guides, chains --------------------------------------------------------
 
 
-def split_sums(x, n: int):
-    """The sums of the n equal consecutive parts of x (n m,): the costs of n candidates scored
-    together (a score function's helper)."""
-    m = x.shape[0] // n
-    return tuple(float(np.sum(x[i * m:(i + 1) * m])) for i in range(n))
+def batch_costs(batch, sq_errors):
+    """What a score returns for `batch` [(candidates, slice)] (candidate repairs, each (m, 3) joints,
+    of the slice's m samples of the grid): per item, each candidate's sum of squared errors. The
+    terms of the errors come from sq_errors(theta (M, 3), rows (M,)) -> tuple of (M,) arrays, run once
+    over every candidate of the batch (the kinematics called once, not per item or candidate)."""
+    thetas = [t for cands, _ in batch for t in cands]
+    if not thetas:
+        return [() for _ in batch]
+    rows = np.concatenate([np.arange(sl.start, sl.stop) for cands, sl in batch for _ in cands])
+    terms = sq_errors(np.concatenate(thetas), rows)
+    ends = np.cumsum([t.shape[0] for t in thetas]).tolist()
+    sums = iter([sum(float(np.sum(x[e - t.shape[0]:e])) for x in terms) for t, e in zip(thetas, ends)])
+    return [tuple(next(sums) for _ in cands) for cands, _ in batch]
 
 
 def runs(mask):
@@ -100,9 +108,10 @@ def _direct(limits, pl, th, thd, thdd, s, e, cols, lo, hi, holdable, dt, reach=N
 def _windows(limits, piece, gap_spans, th, thd, thdd, bad, jump, holdable, anchorable, lock, dt, score=None):
     """Per joint: (JointWindows, guide (K,)) for the infeasible samples `bad` (K, 3), the jumps
     `jump` (K, 3) among them and the gaps; near the lock (`lock` (K,) != 0) the outer and inner
-    joints share their stretches and kernels. `score(thetas, slice)`: for each candidate
-    joints theta (m, 3) of the tuple `thetas`, its attitude error over that slice of the grid (a sum
-    of squares), to choose between repairs."""
+    joints share their stretches and kernels. `score(batch)`, to choose between repairs: for each
+    item (candidates, slice) of the list `batch`, the attitude error over that slice of the grid
+    (a sum of squares) of each candidate joints theta (m, 3) of the tuple `candidates` (batch_costs);
+    the stretches are scored all at once (each one's choice depends only on its own candidates)."""
     K = th.shape[0]
     pl = planning_limits(limits)
     vmax = limits.velocity
@@ -115,6 +124,8 @@ def _windows(limits, piece, gap_spans, th, thd, thdd, bad, jump, holdable, ancho
         bounds[int(p)] = (int(sel[0]), int(sel[-1]))
     guided = [[], [], []]  # per joint: (a, b, radius)
     direct = [[], [], []]  # per joint: (a, b)
+    choices = []  # per stretch, in order: (cols, (a, b), (ga, gb, radius), whether direct, None: scored at `batch`[i], i)
+    batch = []  # the candidates to score: (transitions, guide), slice
     coupled = (bad[:, 0] | bad[:, 2]) & (lock != 0)
     none = np.zeros(K, dtype=bool)
     units = [([0, 2], coupled)] + [([j], bad[:, j] & ~(coupled if j != 1 else none)) for j in range(3)]
@@ -143,15 +154,19 @@ def _windows(limits, piece, gap_spans, th, thd, thdd, bad, jump, holdable, ancho
                     cand[np.asarray(idx_, dtype=np.int64) - u0, j] = sp_
                 with_guide = th[u0:u1 + 1].copy()
                 with_guide[ga - u0:gb - u0 + 1][:, cols] = smooth_run(th[:, cols], ga, gb, radius, lo, hi)
-                cost_direct, cost_guide = score((cand, with_guide), slice(u0, u1 + 1))
-                use_direct = cost_direct <= cost_guide
+                choices.append((cols, (a, b), (ga, gb, radius), None, len(batch)))
+                batch.append(((cand, with_guide), slice(u0, u1 + 1)))
             else:
-                use_direct = trajs is not None and b - a <= DIRECT_MAX_WINDOW
-            for j in cols:
-                if use_direct:
-                    direct[j].append((a, b))
-                else:
-                    guided[j].append((ga, gb, radius))
+                choices.append((cols, (a, b), (ga, gb, radius), trajs is not None and b - a <= DIRECT_MAX_WINDOW, -1))
+    costs = score(batch) if batch else []
+    for cols, transition, guided_by, use_direct, i in choices:
+        if use_direct is None:  # the transitions where they cost no more than the guide
+            use_direct = costs[i][0] <= costs[i][1]
+        for j in cols:
+            if use_direct:
+                direct[j].append(transition)
+            else:
+                guided[j].append(guided_by)
     out = []
     for j in range(3):
         guide = th[:, j].copy()

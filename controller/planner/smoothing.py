@@ -42,9 +42,10 @@ def _kernel(radius: int) -> np.ndarray:
     return w
 
 
-def _blend(n: int, ramp: int) -> np.ndarray:
-    """(n,) weights rising smoothly 0 -> 1 over `ramp` samples from each end (EDGE_SAMPLES of 0 first)."""
-    k = np.arange(n, dtype=np.float64)
+def _blend(n: int, ramp: int, first: int = 0, last: int | None = None) -> np.ndarray:
+    """(n,) weights rising smoothly 0 -> 1 over `ramp` samples from each end (EDGE_SAMPLES of 0 first);
+    only those of samples first..last (inclusive, default all) when given."""
+    k = np.arange(first, n if last is None else last + 1, dtype=np.float64)
     d = np.minimum(k, n - 1 - k) - EDGE_SAMPLES
     u = np.clip(d / max(ramp, 1), 0.0, 1.0)
     return u * u * u * (10.0 + u * (-15.0 + 6.0 * u))  # C2 smoothstep
@@ -77,12 +78,15 @@ def blend_weights(n: int, radius: int) -> np.ndarray:
     return _blend(n, radius)
 
 
-def smooth_run(r, a: int, b: int, radius: int, lo: int, hi: int) -> np.ndarray:
+def smooth_run(r, a: int, b: int, radius: int, lo: int, hi: int, part=None) -> np.ndarray:
     """The guide (b - a + 1, ...) over samples a..b of r (K, ...): r + w (K_radius * r - r), w rising
-    from 0 at a and b to 1 `radius` samples inside (see `smoothed` for lo, hi)."""
-    raw = r[a:b + 1]
-    beta = _blend(b - a + 1, radius)
-    return raw + (beta[:, None] if raw.ndim > 1 else beta) * (smoothed(r, a, b, radius, lo, hi) - raw)
+    from 0 at a and b to 1 `radius` samples inside (see `smoothed` for lo, hi); only its samples
+    part = (c0, c1) (inclusive, inside a..b) when given (the same values: each sample of the guide
+    depends only on r around it)."""
+    c0, c1 = (a, b) if part is None else part
+    raw = r[c0:c1 + 1]
+    beta = _blend(b - a + 1, radius, c0 - a, c1 - a)
+    return raw + (beta[:, None] if raw.ndim > 1 else beta) * (smoothed(r, c0, c1, radius, lo, hi) - raw)
 
 
 def _violation(g, dt, vmax, amax, jmax):
@@ -107,8 +111,8 @@ def choose_guide(r, s: int, e: int, lo: int, hi: int, dt: float, vmax, amax, jma
         radius = RADII[i]
         pad = 2 * radius + EDGE_SAMPLES + 1
         a, b = max(lo, s - pad), min(hi, e + pad)
-        g = smooth_run(r, a, b, radius, lo, hi)
-        return _violation(g[max(0, s - a - 3):e - a + 4], dt, vmax, amax, jmax), a, b, radius  # on the stretch
+        g = smooth_run(r, a, b, radius, lo, hi, (max(a, s - 3), min(b, e + 3)))  # on the stretch
+        return _violation(g, dt, vmax, amax, jmax), a, b, radius
 
     # the violation falls with the radius (until a steady excess no kernel removes): bisect for the
     # smallest feasible radius, keeping the best seen when none is
