@@ -207,10 +207,9 @@ class OnlinePlanner:
             q, clamped = tuple(q_c.tolist()), True
             sols = self.pose.inverse(q)
         allowed = self._allowed(st)
-        v_end = None
-        if w is not None and any(w):
-            def v_end(theta):
-                return joint_rates(self.pose, theta, w, self.profiles.vmax)[0]
+        def rates_at(theta):  # the joint rates that hold the target's angular velocity at theta
+            return joint_rates(self.pose, theta, w, self.profiles.vmax)[0]
+        v_end = rates_at if w is not None and any(w) else None
         try:
             end = choose_end(self.profiles, self.pose, st, sols, self.profiles.brake(st), allowed, v_end)
         except ValueError:  # pragma: no cover - round-off put the clamped pose's solutions past a stop

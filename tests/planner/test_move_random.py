@@ -32,7 +32,6 @@ import math
 import os
 
 import numpy as np
-import pytest
 import ruckig
 
 from controller.config import load_rig
