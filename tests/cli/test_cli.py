@@ -218,12 +218,12 @@ def test_console_script_subprocess_with_the_emulator_process(tmp_path):
         emu.wait(timeout=10)
 
 
-def test_sim_command_serves_the_rig_to_any_dynamixel_program(tmp_path):
+def test_sim_command_serves_the_rig_to_any_dynamixel_program(tmp_path, sdk_port):
     """`gimbal sim` prints the pty first and serves the config's servos until Ctrl-C; here the
     raw dynamixel-sdk is the other program."""
     import signal
 
-    from dynamixel_sdk import COMM_SUCCESS, PacketHandler, PortHandler
+    from dynamixel_sdk import COMM_SUCCESS, PacketHandler
 
     gimbal = _console_script()
     proc = subprocess.Popen([gimbal, "--config", CAMERA, "sim", "--physics", "ideal"], cwd=tmp_path,
@@ -231,7 +231,7 @@ def test_sim_command_serves_the_rig_to_any_dynamixel_program(tmp_path):
     try:
         port_name = proc.stdout.readline().strip()
         assert port_name.startswith("/dev/"), proc.stderr.read() if proc.poll() is not None else port_name
-        port = PortHandler(port_name)
+        port = sdk_port(port_name)
         assert port.openPort() and port.setBaudRate(1_000_000)
         ph = PacketHandler(2.0)
         try:
@@ -239,7 +239,8 @@ def test_sim_command_serves_the_rig_to_any_dynamixel_program(tmp_path):
                 model, result, error = ph.ping(port, dxl_id)
                 assert result == COMM_SUCCESS and error == 0
                 assert model == 1020  # XM430-W350, as the config says
-            _, result, _ = ph.ping(port, 4)
+            with port.briefly():
+                _, result, _ = ph.ping(port, 4)
             assert result != COMM_SUCCESS  # nobody else on the bus
         finally:
             port.closePort()

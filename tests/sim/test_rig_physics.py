@@ -115,14 +115,14 @@ def test_blocked_joint_saturates_at_stall_torque_then_overloads():
     assert all(s.get("Hardware Error Status") == 0 for s in servos[1:])
 
 
-def test_overload_raises_the_alert_bit_through_dynamixel_sdk():
-    from dynamixel_sdk import COMM_SUCCESS, PacketHandler, PortHandler
+def test_overload_raises_the_alert_bit_through_dynamixel_sdk(sdk_port):
+    from dynamixel_sdk import COMM_SUCCESS, PacketHandler
 
     config, clock, servos, plant = make(CAMERA)
     plant.rig.lock_joint("yaw")
     emulator = Emulator(servos, clock, plant=plant)
     port_name = emulator.start()
-    port = PortHandler(port_name)
+    port = sdk_port(port_name)
     try:
         assert port.openPort() and port.setBaudRate(int(config.bus.baudrate))
         sdk = PacketHandler(2.0)
