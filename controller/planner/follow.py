@@ -73,7 +73,9 @@ def joints_on_grid(planner, ref, start_theta=None, through_lock: bool = True):
     th[idx] = ref.fam[idx, branch[idx]] + offset[idx]
     outside = ref.valid & ~limits.contains(th)
     if outside.any():
-        th[outside] = project_into_limits(gimbal, ref.q[outside], th[outside], limits)
+        rows = np.flatnonzero(outside)
+        th[outside] = project_into_limits(gimbal, ref.q[outside], th[outside], limits,
+                                          ref.fam[rows, 1 - branch[rows]] + offset[rows])
     thd, thdd = reference_rates(gimbal, th, ref.omega, ref.omega_dot, ref.piece)
     if outside.any():  # the projected path's rates: its own central differences
         for p in np.unique(ref.piece[outside]):

@@ -11,7 +11,9 @@ A limited joint is one whose range is less than a turn. When no exact solution l
 the nearest attitude has at least one limited joint at a stop: every choice of stops is tried (each
 stop of one joint with the others free, then two joints at stops, then three), a choice counts when
 its free limited joints land inside their ranges, and the best one wins. Joints that can turn a whole
-turn are free; their turn is taken nearest the caller's reference. The coefficients (A, B, M) are
+turn are free; their turn is taken nearest the caller's reference, and where that turn is beyond a
+stop, the joint is held at the stop and the others solved again with it there (never a jump of a
+whole turn between neighbouring samples of a reference that runs past a stop). The coefficients (A, B, M) are
 fixed quaternions dotted with the target, so the search costs a few matrix products per sample.
 """
 from __future__ import annotations
@@ -49,18 +51,11 @@ def _turn_inside(t, lo, hi):
     return cand, cand <= hi + 1e-12
 
 
-def project_into_limits(gimbal, target_q, theta0, limits):
-    """Joint angles (m, 3) inside `limits` (controller.planner.Limits) whose attitude is nearest to
-    target_q (m, 4), exactly (see the module docstring); joints that can turn a whole turn take the
-    turn nearest theta0 (m, 3) that fits their limits. Where an exact solution fits, it is returned
-    (the nearer of the two branches to theta0 by the rule above, ties to the exact one)."""
-    p = np.asarray(target_q, dtype=np.float64)
-    theta0 = np.asarray(theta0, dtype=np.float64)
+def _nearest(gimbal, p, theta0, lo, hi, limited):
+    """The search of project_into_limits for the targets p (m, 4) with the joint ranges lo, hi (3,)
+    and `limited` (3,) bool (the joints whose ranges the search keeps): joint angles (m, 3), the
+    joints that are not limited on any turn."""
     m = p.shape[0]
-    if m == 0:
-        return np.zeros((0, 3))
-    lo, hi = limits.low, limits.high
-    limited = limited_joints(limits)
     axes = [_axis_quat(a) for a in gimbal.axes]
     one = np.array([1.0, 0.0, 0.0, 0.0])
     best_f = np.full(m, -1.0)
@@ -122,10 +117,49 @@ def project_into_limits(gimbal, target_q, theta0, limits):
                         ok &= fits
                 take = ok & (f > best_f + 1e-15)
                 best[take], best_f[take] = th[take], f[take]
-    # whole turns of the joints that can turn: nearest theta0, inside the limits
-    for j in np.flatnonzero(~limited):
-        t = best[:, j] + TWO_PI * np.round((theta0[:, j] - best[:, j]) / TWO_PI)
-        t = np.where(t < lo[j], t + TWO_PI * np.ceil((lo[j] - t) / TWO_PI), t)
-        t = np.where(t > hi[j], t - TWO_PI * np.ceil((t - hi[j]) / TWO_PI), t)
-        best[:, j] = t
     return best
+
+
+def project_into_limits(gimbal, target_q, theta0, limits, theta0_other=None):
+    """Joint angles (m, 3) inside `limits` (controller.planner.Limits) whose attitude is nearest to
+    target_q (m, 4), exactly (see the module docstring); joints that can turn a whole turn take the
+    turn nearest theta0 (m, 3), and where that turn is beyond a stop they are held at it (the other
+    joints then take the nearest attitude with it there): a reference that runs a little past a
+    stop stays on its turn instead of jumping a whole turn round (branches.choose_states prices
+    such a stretch as held at the stop). `theta0_other` (m, 3), when given, is the same reference on
+    the other inverse branch (the tracked path of the other branch with the same whole turns): where
+    the nearest attitude lies on that branch (nearer to it, every joint taken modulo a turn), its
+    turn is taken nearest that, not half a turn from theta0 (where either way round is as near, and
+    neighbouring samples would go different ways). Where an exact solution fits, it is returned
+    (the nearer of the two branches to theta0 by the rule above, ties to the exact one)."""
+    p = np.asarray(target_q, dtype=np.float64)
+    theta0 = np.asarray(theta0, dtype=np.float64)
+    m = p.shape[0]
+    if m == 0:
+        return np.zeros((0, 3))
+    lo, hi = limits.low, limits.high
+    limited = limited_joints(limits)
+    turning = ~limited
+    best = _nearest(gimbal, p, theta0, lo, hi, limited)
+    if theta0_other is not None:  # the turns from the reference on the branch the attitude is on
+        other = np.asarray(theta0_other, dtype=np.float64)
+        wrapped = lambda d: np.abs((d + np.pi) % TWO_PI - np.pi).sum(axis=1)  # noqa: E731
+        theta0 = np.where((wrapped(best - other) < wrapped(best - theta0))[:, None], other, theta0)
+    held = np.zeros((m, 3), dtype=np.int8)  # per sample and joint: 0 free, 1 held at low, 2 at high
+    rows = np.arange(m)
+    while True:
+        # the whole turn of each free turning joint nearest theta0; beyond a stop, held there
+        free = turning & (held[rows] == 0)
+        t = best[rows] + TWO_PI * np.round((theta0[rows] - best[rows]) / TWO_PI)
+        best[rows] = np.where(free, t, best[rows])
+        beyond = free & ((t < lo) | (t > hi))
+        if not beyond.any():
+            return best
+        held[rows] = np.where(beyond, np.where(t < lo, 1, 2), held[rows])
+        rows = rows[beyond.any(axis=1)]
+        for pattern in np.unique(held[rows], axis=0):
+            mine = rows[np.all(held[rows] == pattern, axis=1)]
+            keep = pattern > 0
+            at = np.where(pattern == 1, lo, hi)
+            best[mine] = _nearest(gimbal, p[mine], theta0[mine], np.where(keep, at, lo), np.where(keep, at, hi),
+                                  limited | keep)
