@@ -12,9 +12,9 @@ the nearest attitude has at least one limited joint at a stop: every choice of s
 stop of one joint with the others free, then two joints at stops, then three), a choice counts when
 its free limited joints land inside their ranges, and the best one wins. Joints that can turn a whole
 turn are free; their turn is taken nearest the caller's reference, and where that turn is beyond a
-stop, the joint is held at the stop and the others solved again with it there (never a jump of a
-whole turn between neighbouring samples of a reference that runs past a stop). The coefficients (A, B, M) are
-fixed quaternions dotted with the target, so the search costs a few matrix products per sample.
+stop, the joint is held at the stop and the others are solved again with it there (a reference that
+runs past a stop never jumps a whole turn between neighbouring samples). The coefficients (A, B, M)
+are fixed quaternions dotted with the target, so the search costs a few matrix products per sample.
 """
 from __future__ import annotations
 
@@ -53,8 +53,9 @@ def _turn_inside(t, lo, hi):
 
 def _nearest(gimbal, p, theta0, lo, hi, limited):
     """The search of project_into_limits for the targets p (m, 4) with the joint ranges lo, hi (3,)
-    and `limited` (3,) bool (the joints whose ranges the search keeps): joint angles (m, 3), the
-    joints that are not limited on any turn."""
+    and `limited` (3,) bool (the joints whose ranges the search keeps; a joint held at a stop has
+    lo = hi there): joint angles (m, 3), a joint that is not limited on whatever turn the search
+    gives it."""
     m = p.shape[0]
     axes = [_axis_quat(a) for a in gimbal.axes]
     one = np.array([1.0, 0.0, 0.0, 0.0])
