@@ -9,8 +9,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from controller.planner import Limits, Planner
 from controller.planner.feasibility import inner_limits
 from controller.planner.follow import joint_reference
+from controller.planner.joint_trajectory import measure
 from controller.planner.projection import project_into_limits
 from controller.rotation import angle_between
 from sim.sensor_logs import KINDS, sensor_log
@@ -83,11 +85,22 @@ def test_where_the_nearest_attitude_is_on_the_other_branch_its_yaw_turn_follows_
     np.testing.assert_allclose(out[:, 0], there[:, 0], atol=np.radians(2.0))
 
 
+def _yaw_range(planner, yaw_deg):
+    """The camera's planner with its yaw stops at +-yaw_deg (its other limits as they are)."""
+    limits = planner.limits
+    position = limits.position.copy()
+    position[0] = np.radians([-yaw_deg, yaw_deg])
+    return Planner(planner.gimbal, Limits(position, limits.velocity, limits.acceleration, limits.jerk),
+                   planner.singularity_margin, planner.rate_hz, planner.boresight, planner.gap_threshold_s)
+
+
 @pytest.mark.parametrize("kind", sorted(KINDS))
-def test_a_followed_camera_reference_never_jumps_a_turn_where_no_unwind_is_announced(camera, kind):
+@pytest.mark.parametrize("yaw_deg", [330.0, 200.0])
+def test_a_followed_camera_reference_never_jumps_a_turn_where_no_unwind_is_announced(camera, kind, yaw_deg):
     # hand-held logs, mostly out of the camera's reach: the joint reference the chains follow turns
-    # its yaw a whole turn only at the state changes follow() announces (unwinds, branch switches)
-    _, _, planner = camera
+    # its yaw a whole turn only at the state changes follow() announces (unwinds, branch switches),
+    # with the bundled +-330 deg yaw and with one that has less room to turn (+-200 deg)
+    planner = _yaw_range(camera[2], yaw_deg)
     for seed in range(8):
         log = sensor_log(kind, seed, duration_s=10.0)
         ref, theta, _, _, _, changes = joint_reference(planner, log.t, log.q)
@@ -95,3 +108,14 @@ def test_a_followed_camera_reference_never_jumps_a_turn_where_no_unwind_is_annou
         step[[k - 1 for k, _, _ in changes]] = 0.0
         step = step[ref.valid[1:] & ref.valid[:-1]]
         assert step.max() < 1.5 * np.pi, (seed, np.degrees(step.max()))
+
+
+@pytest.mark.parametrize("kind", sorted(KINDS))
+def test_a_camera_with_less_yaw_room_follows_hand_held_logs_inside_its_limits_on_their_clock(camera, kind):
+    planner = _yaw_range(camera[2], 200.0)
+    log = sensor_log(kind, 1, duration_s=10.0)
+    traj, report = planner.follow(log.t, log.q)
+    usage = measure(traj, planner.limits)
+    assert not usage.position_miss.any() and usage.worst() <= 1.005, usage
+    assert traj.duration == pytest.approx(log.t[-1] - log.t[0], abs=1e-9)  # on the log's clock
+    assert report.time_added_s == 0.0
