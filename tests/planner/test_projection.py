@@ -3,7 +3,8 @@
 at +-45 deg: a yaw reference that runs past its stop is held at the stop, never turned a whole turn
 round; where the nearest attitude lies on the other inverse branch, its yaw turn follows that
 branch's tracked path, so neighbouring samples never go opposite ways round; and the followed
-log's joint reference never jumps a whole turn where the plan announces no unwind."""
+log's joint reference never jumps a whole turn where the plan announces no unwind, also on a
+camera whose yaw has less room to turn (+-200 deg), whose plans keep its limits and the log's clock."""
 import numpy as np
 import pytest
 from hypothesis import given, settings
