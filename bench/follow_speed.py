@@ -29,6 +29,7 @@ from controller.config import load_rig  # noqa: E402
 from controller.logs import read_attitude_log  # noqa: E402
 from controller.planner import Planner  # noqa: E402
 from controller.planner.reference import grid_reference  # noqa: E402
+from controller.planner.threads import one_blas_thread  # noqa: E402
 from controller.trajectory import validate_timed_quats  # noqa: E402
 from sim.sensor_logs import sensor_log  # noqa: E402
 
@@ -65,9 +66,12 @@ def main() -> int:
             log = read_attitude_log(path).yaw_origin("first")
             cases.append((path.name, log.t, log.q))
     if not args.no_generated:
-        for kind in GENERATED:
-            g = sensor_log(kind, 0, args.duration, rate_hz=500.0)
-            cases.append((f"generated {g.name} 500 Hz", g.t, g.q))
+        # one BLAS thread here too: a generator's large products on two left OpenBLAS's second
+        # thread spinning into the first timed plan, which then counted twice its CPU time
+        with one_blas_thread():
+            for kind in GENERATED:
+                g = sensor_log(kind, 0, args.duration, rate_hz=500.0)
+                cases.append((f"generated {g.name} 500 Hz", g.t, g.q))
     worst = (np.inf, "")
     for rig_name in RIGS:
         rig = load_rig(ROOT / "config" / f"{rig_name}.toml")
