@@ -10,7 +10,9 @@ changes, so that it goes on from where it was. Where the middle joint can reach 
 fast pass close to it is a block boundary of its own: staying on a branch there asks the outer and
 inner joints for a flip of half a turn each, going through the lock onto the other branch only for
 what the joints really move across the pass, and each is priced by how long the joints would be
-behind (the time at the velocity limit beyond the time the pass takes). A joint with less
+behind (the time at the velocity limit beyond the time the pass takes), and by the square of that
+lag for as long as the reference runs on at the joint's velocity limit after the pass, when the
+joint cannot win any of it back (a pass into a fast spin). A joint with less
 than a turn of range (a camera gimbal's roll and tilt) has one value per attitude and branch: its
 angle taken modulo a turn into its range, or nearest to it (its miss is that wrapped distance)."""
 from __future__ import annotations
@@ -34,6 +36,8 @@ LEAD_IN_WEIGHT = 0.1  # the lead-in adds time, not error: its duration counts th
 PASS_MARGIN_RAD = np.radians(20.0)  # closer to the lock than this a pass is a block boundary of its own
 PASS_END_RAD = np.radians(6.0)  # its zone ends no closer to the lock than this
 PASS_REACH_S = 0.25  # [s] and no further than this from its closest approach
+PERSIST_HORIZON_S = 2.0  # [s] how far after a pass a lag the joints cannot shrink is counted
+RATE_FRACTION = 0.95  # a reference this close to a joint's velocity limit leaves its lag as it is
 
 
 def _move_time(delta, limits):
@@ -67,6 +71,26 @@ def _behind(d, seconds, vel):
     """How long [s] (...) the joints are behind when they must move by d (..., 3) rad in `seconds`
     (...): the slowest joint's time at its velocity limit `vel` (3,) beyond that."""
     return np.max(np.maximum(np.abs(d) - vel * seconds[..., None], 0.0) / vel, axis=-1)
+
+
+def _persisting_lag(d, seconds, vel, fam, after, dt):
+    """(P, S, S) the extra cost [rad^2 s] of the lag a pass leaves (d (P, S, S, 3) to move in
+    `seconds`): where the reference runs on at a joint's velocity limit `vel` after the pass
+    (samples after (P,) on of the tracked paths fam), the joint cannot shrink that joint's lag,
+    which costs its square for as long as that lasts (PERSIST_HORIZON_S at most)."""
+    lag = np.maximum(np.abs(d) - vel * seconds[..., None], 0.0)  # (P, S, S, 3) rad
+    n = int(round(PERSIST_HORIZON_S / dt))
+    persist = np.zeros((after.size, 3))
+    for i, k0 in enumerate(after.tolist()):
+        seg = fam[k0:k0 + n + 1, 0]
+        ok = np.isfinite(seg).all(axis=1)
+        seg = seg[:int(np.argmin(ok)) if not ok.all() else seg.shape[0]]
+        if seg.shape[0] < 2:
+            continue
+        fast = np.abs(np.diff(seg, axis=0)) / dt >= RATE_FRACTION * vel  # (m, 3)
+        lead = np.where(fast.all(axis=0), fast.shape[0], np.argmin(fast, axis=0))
+        persist[i] = lead * dt
+    return np.max(lag * lag * persist[:, None, None, :], axis=-1)
 
 
 def _pass_zones(margin, s0, s1, D, reach):
@@ -216,6 +240,7 @@ def choose_states(limits, rate_hz: float, fam, valid, piece, start_theta=None, m
         seconds = np.broadcast_to(((ent[ip] - ext[ip - 1]) * dt)[:, None, None], d.shape[:3])
         vel = np.where(np.isfinite(limits.velocity), limits.velocity, 1e12)
         across = MOVE_ERROR_RAD2 * _behind(d, seconds, vel) + SWITCH_COST * ~np.eye(S, dtype=bool)
+        across += _persisting_lag(d, seconds, vel, fam, ent[ip], dt)
     cost = lead + pen[0]
     back = np.zeros((B, S), dtype=np.int32)
     if S > 1 and (np.ptp(pen, axis=1).any() or start_theta is not None

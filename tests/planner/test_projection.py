@@ -43,13 +43,14 @@ def test_a_yaw_reference_past_its_stop_is_held_there_and_the_attitude_is_still_t
     assert limits.contains(out, tol=1e-9).all()
     yaw = out[0, 0]
     # on theta0's turn (within half a turn of it), or held at the stop: never a whole turn round
-    assert abs(yaw - theta0[0, 0]) <= np.pi + 1e-9 or yaw in (limits.low[0], limits.high[0])
+    at_stop = min(abs(yaw - limits.low[0]), abs(yaw - limits.high[0])) <= 1e-9  # (the search's rounding)
+    assert abs(yaw - theta0[0, 0]) <= np.pi + 1e-9 or at_stop
     # and no worse than theta0 clamped into the limits, a reachable attitude on that turn
     clamped = np.clip(theta0, limits.low, limits.high)
     assert _err(gimbal, out, q)[0] <= _err(gimbal, clamped, q)[0] + 1e-9
     if theta0[0, 0] * side > stop * side and abs(np.radians(roll_deg)) <= limits.high[1] and \
             limits.low[2] <= np.radians(pitch_deg) <= limits.high[2]:
-        assert yaw == stop  # only the yaw was past its stop: it stays at it, on its turn
+        assert yaw == pytest.approx(stop, abs=1e-9)  # only the yaw was past its stop: it stays at it
 
 
 def test_a_reference_sweeping_past_the_yaw_stop_and_back_is_continuous(camera):
