@@ -74,10 +74,11 @@ def _behind(d, seconds, vel):
 
 
 def _persisting_lag(d, seconds, vel, fam, after, dt):
-    """(P, S, S) the extra cost [rad^2 s] of the lag a pass leaves (d (P, S, S, 3) to move in
-    `seconds`): where the reference runs on at a joint's velocity limit `vel` after the pass
-    (samples after (P,) on of the tracked paths fam), the joint cannot shrink that joint's lag,
-    which costs its square for as long as that lasts (PERSIST_HORIZON_S at most)."""
+    """(P, S, S) the extra cost [rad^2 s] of the lag each pass leaves, for each pair of states (the
+    joints move by d (P, S, S, 3) rad in `seconds`, at most `vel` (3,) rad/s): where the reference
+    runs on at a joint's velocity limit from the first sample after the pass (`after` (P,), in the
+    tracked paths fam), the joint cannot win back its lag, which costs its square for as long as
+    that lasts (PERSIST_HORIZON_S at most), for the joint where that costs most."""
     lag = np.maximum(np.abs(d) - vel * seconds[..., None], 0.0)  # (P, S, S, 3) rad
     n = int(round(PERSIST_HORIZON_S / dt))
     persist = np.zeros((after.size, 3))
