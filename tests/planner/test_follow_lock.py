@@ -65,7 +65,7 @@ def test_slowed_down_the_same_tumble_is_followed_exactly_and_says_how_fast(rigs)
 
 
 @pytest.mark.parametrize("seed", [4, 9])
-def test_a_pass_by_the_lock_into_a_spin_too_fast_to_win_back_goes_through_it(rigs, causal, seed):
+def test_a_pass_by_the_lock_into_a_spin_too_fast_to_win_back_goes_through_it(rigs, plan_vs_causal, seed):
     # 20 s hand-held logs: a pass 14 deg from the lock (seed 9, at 4.94 s) where staying on the
     # branch asks a flip that leaves the inner joint 0.36 s behind, going through 0.24 s, and the
     # reference then spins on at about 300 deg/s, over the joints' 250: the lag is never won back, so
@@ -75,14 +75,8 @@ def test_a_pass_by_the_lock_into_a_spin_too_fast_to_win_back_goes_through_it(rig
     from sim.sensor_logs import sensor_log
     rig, planner = rigs["attitude_rig"]
     log = sensor_log("fast_rotation", seed, duration_s=20.0)
-    traj, report = planner.follow(log.t, log.q)
-    t, base = causal.causal_follow(rig.gimbal, rig.limits, rig.rate_hz, log.t, log.q, rig.gap_threshold_s)
-    figures = []
-    for theta in (traj.sample(t)[0], base):
-        err, gap = causal.clock_error(rig.gimbal, t, theta, log.t, log.q, rig.gap_threshold_s)
-        figures.append((float(np.sqrt(np.mean(err[~gap] ** 2))), float(np.percentile(err[~gap], 99))))
-    (rms, p99), (base_rms, base_p99) = figures
-    assert rms <= 0.8 * base_rms and p99 <= 0.8 * base_p99, (seed, figures)
+    (rms, p99), (base_rms, base_p99), traj, _ = plan_vs_causal(rig, planner, log.t, log.q)
+    assert rms <= 0.8 * base_rms and p99 <= 0.8 * base_p99, (seed, rms, base_rms, p99, base_p99)
     if seed == 9:
         changes = joint_reference(planner, log.t, log.q)[-1]
         assert any(switched and abs(k / rig.rate_hz - 4.94) < 0.1 for k, switched, _ in changes), changes

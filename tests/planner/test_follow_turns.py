@@ -49,20 +49,14 @@ def test_the_turn_taken_mirrors_with_the_motion(p, v, a, ahead, rate):
 
 
 @pytest.mark.parametrize("seed", [8, 14])
-def test_on_fast_rotations_taking_the_turn_beats_the_causal_follower(rigs, causal, seed):
+def test_on_fast_rotations_taking_the_turn_beats_the_causal_follower(rigs, plan_vs_causal, seed):
     # 20 s hand-held logs spinning faster than the joints, where a plan whose joints chased every
     # turn of their reference was worse than the baseline in p99 (1.09x and 1.02x); every limit
     # holds as well
     rig, planner = rigs["attitude_rig"]
     log = sensor_log("fast_rotation", seed, duration_s=20.0)
-    traj, report = planner.follow(log.t, log.q)
-    t, base = causal.causal_follow(rig.gimbal, rig.limits, rig.rate_hz, log.t, log.q, rig.gap_threshold_s)
-    figures = []
-    for theta in (traj.sample(t)[0], base):
-        err, gap = causal.clock_error(rig.gimbal, t, theta, log.t, log.q, rig.gap_threshold_s)
-        figures.append((float(np.sqrt(np.mean(err[~gap] ** 2))), float(np.percentile(err[~gap], 99))))
-    (rms, p99), (base_rms, base_p99) = figures
-    assert rms <= base_rms and p99 <= base_p99, (seed, figures)
+    (rms, p99), (base_rms, base_p99), traj, report = plan_vs_causal(rig, planner, log.t, log.q)
+    assert rms <= base_rms and p99 <= base_p99, (seed, rms, base_rms, p99, base_p99)
     assert any("fell 1 turn(s) behind" in n for n in report.notes), report.notes
     usage = measure(traj, rig.limits)  # at 1 kHz, as test_follow_limits
     assert usage.worst() <= 1.005 and not usage.position_miss.any(), (seed, usage)

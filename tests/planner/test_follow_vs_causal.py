@@ -11,43 +11,32 @@ from controller.planner import Planner
 from sim.sensor_logs import sensor_log
 
 
-def _figures(causal, rig, times, quats):
-    """(plan (rms, p99), baseline (rms, p99)) [deg], gaps left out."""
-    traj, _ = Planner.from_config(rig).follow(times, quats)
-    t, base = causal.causal_follow(rig.gimbal, rig.limits, rig.rate_hz, times, quats, rig.gap_threshold_s)
-    out = []
-    for theta in (traj.sample(t)[0], base):
-        err, gap = causal.clock_error(rig.gimbal, t, theta, times, quats, rig.gap_threshold_s)
-        e = err[~gap]
-        out.append((float(np.sqrt(np.mean(e ** 2))), float(np.percentile(e, 99))))
-    return out
-
-
 @pytest.mark.parametrize("rig_name, kind", [("attitude_rig", "slow_rotation"), ("attitude_rig", "winding_gaps"),
                                             ("attitude_rig", "tapping"), ("attitude_rig", "mixed"),
                                             ("camera_gimbal", "tapping")])
-def test_the_plan_beats_the_causal_follower_on_hand_held_logs(project_root, causal, rig_name, kind):
+def test_the_plan_beats_the_causal_follower_on_hand_held_logs(project_root, plan_vs_causal, rig_name, kind):
     rig = load_rig(project_root / f"config/{rig_name}.toml")
     log = sensor_log(kind, 0, duration_s=20.0)
-    (rms, p99), (base_rms, base_p99) = _figures(causal, rig, log.t, log.q)
+    (rms, p99), (base_rms, base_p99) = plan_vs_causal(rig, Planner.from_config(rig), log.t, log.q)[:2]
     assert rms <= 0.7 * base_rms and p99 <= base_p99, (rms, base_rms, p99, base_p99)
 
 
-def test_on_a_camera_gimbal_most_of_a_hand_held_log_is_out_of_reach_and_the_plan_still_wins(project_root, causal):
+def test_on_a_camera_gimbal_most_of_a_hand_held_log_is_out_of_reach_and_the_plan_still_wins(project_root,
+                                                                                             plan_vs_causal):
     # roll stops at 45 deg, so most attitudes are projected; the yaw (+-330 deg) must turn back a
     # whole turn now and then, which sets the p99 of any follower (both near 172 deg here)
     rig = load_rig(project_root / "config/camera_gimbal.toml")
     log = sensor_log("slow_rotation", 0, duration_s=20.0)
-    (rms, p99), (base_rms, base_p99) = _figures(causal, rig, log.t, log.q)
+    (rms, p99), (base_rms, base_p99) = plan_vs_causal(rig, Planner.from_config(rig), log.t, log.q)[:2]
     assert rms <= 0.75 * base_rms and p99 <= base_p99 + 2.0, (rms, base_rms, p99, base_p99)
 
 
-def test_the_plan_beats_the_causal_follower_on_a_real_log_near_the_lock(project_root, causal, shared_logs):
+def test_the_plan_beats_the_causal_follower_on_a_real_log_near_the_lock(project_root, plan_vs_causal, shared_logs):
     # broad_01: hand-held, 286 Hz, pitch to +-88 deg; the first 60 s
     rig = load_rig(project_root / "config/attitude_rig.toml")
     log = read_attitude_log(shared_logs / "csv/broad_01_slow_rotation.csv").yaw_origin("first")
     keep = log.t <= 60.0
-    (rms, p99), (base_rms, base_p99) = _figures(causal, rig, log.t[keep], log.q[keep])
+    (rms, p99), (base_rms, base_p99) = plan_vs_causal(rig, Planner.from_config(rig), log.t[keep], log.q[keep])[:2]
     assert rms <= 0.7 * base_rms and p99 <= 0.7 * base_p99, (rms, base_rms, p99, base_p99)
 
 
