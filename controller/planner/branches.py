@@ -67,19 +67,18 @@ def _joints(states, fam, rows, lo, span):
     return out
 
 
-def _behind(d, seconds, vel):
-    """How long [s] (...) the joints are behind when they must move by d (..., 3) rad in `seconds`
-    (...): the slowest joint's time at its velocity limit `vel` (3,) beyond that."""
-    return np.max(np.maximum(np.abs(d) - vel * seconds[..., None], 0.0) / vel, axis=-1)
+def _lag(d, seconds, vel):
+    """The travel [rad] (..., 3) each joint is still behind when it must move by d (..., 3) rad in
+    `seconds` (...) at most at its velocity limit `vel` (3,)."""
+    return np.maximum(np.abs(d) - vel * seconds[..., None], 0.0)
 
 
-def _persisting_lag(d, seconds, vel, fam, after, dt):
-    """(P, S, S) the extra cost [rad^2 s] of the lag each pass leaves, for each pair of states (the
-    joints move by d (P, S, S, 3) rad in `seconds`, at most `vel` (3,) rad/s): where the reference
-    runs on at a joint's velocity limit from the first sample after the pass (`after` (P,), in the
-    tracked paths fam), the joint cannot win back its lag, which costs its square for as long as
-    that lasts (PERSIST_HORIZON_S at most), for the joint where that costs most."""
-    lag = np.maximum(np.abs(d) - vel * seconds[..., None], 0.0)  # (P, S, S, 3) rad
+def _persisting_lag(lag, vel, fam, after, dt):
+    """(P, S, S) the extra cost [rad^2 s] of the lag (P, S, S, 3) rad (_lag) each pass leaves, for
+    each pair of states: where the reference runs on at a joint's velocity limit `vel` (3,) from the
+    first sample after the pass (`after` (P,), in the tracked paths fam), the joint cannot win back
+    its lag, which costs its square for as long as that lasts (PERSIST_HORIZON_S at most), for the
+    joint where that costs most."""
     n = int(round(PERSIST_HORIZON_S / dt))
     persist = np.zeros((after.size, 3))
     for i, k0 in enumerate(after.tolist()):
@@ -240,8 +239,9 @@ def choose_states(limits, rate_hz: float, fam, valid, piece, start_theta=None, m
         d = np.where(other[None, :, :, None] & multi, d - TWO_PI * np.round(d / TWO_PI), d)
         seconds = np.broadcast_to(((ent[ip] - ext[ip - 1]) * dt)[:, None, None], d.shape[:3])
         vel = np.where(np.isfinite(limits.velocity), limits.velocity, 1e12)
-        across = MOVE_ERROR_RAD2 * _behind(d, seconds, vel) + SWITCH_COST * ~np.eye(S, dtype=bool)
-        across += _persisting_lag(d, seconds, vel, fam, ent[ip], dt)
+        lag = _lag(d, seconds, vel)  # priced by the time behind, and by its square where it persists
+        across = (MOVE_ERROR_RAD2 * np.max(lag / vel, axis=-1) + SWITCH_COST * ~np.eye(S, dtype=bool)
+                  + _persisting_lag(lag, vel, fam, ent[ip], dt))
     cost = lead + pen[0]
     back = np.zeros((B, S), dtype=np.int32)
     if S > 1 and (np.ptp(pen, axis=1).any() or start_theta is not None

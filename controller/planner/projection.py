@@ -76,7 +76,7 @@ def _nearest(gimbal, p, theta0, lo, hi, limited):
     joints = np.flatnonzero(limited)
     for count in range(1, joints.size + 1):
         for fixed in itertools.combinations(joints.tolist(), count):
-            for ends in itertools.product(*[(lo[j], hi[j]) for j in fixed]):
+            for ends in itertools.product(*[sorted({lo[j], hi[j]}) for j in fixed]):  # a held joint: one stop
                 stop = dict(zip(fixed, ends))
                 free = [j for j in range(3) if j not in stop]
                 # the product q1 q2 q3 m with the fixed joints' quaternions in place
