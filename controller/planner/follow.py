@@ -8,8 +8,10 @@ nothing before or after it is ever shifted).
    limited joint unwinds early and where it costs least, a multi-turn joint never unwinds, and
    where the middle joint can, a pass by the lock too fast for the flip of the outer and inner
    joints goes through the lock onto the other branch.
-3. Where the chosen solution leaves a stop, the nearest attitude inside the limits
-   (projection.project_into_limits), exactly.
+3. Where the chosen solution leaves a stop, an attitude inside the limits
+   (projection.project_into_limits): the nearest one, found exactly, but chosen along each run of
+   such samples as a whole, so where the nearest one jumps far in the joints a slightly worse one
+   is kept to while that costs less error than the joints' swing.
 4. Joint rates from the Jacobian (defined through the lock, reference.reference_rates).
 5. Feasibility of every sample and joint (feasibility.feasibility_codes). Where the reference is
    feasible it is the output, bit for bit. Each infeasible stretch gets a zero-phase guide
@@ -34,7 +36,7 @@ from controller.planner.departures import announce_departures
 from controller.planner.exact_speed import max_exact_speed
 from controller.planner.feasibility import CODE_NAMES, POSITION, inner_limits, piece_codes
 from controller.planner.joint_trajectory import JointTrajectory, measure
-from controller.planner.projection import project_into_limits
+from controller.planner.projection import Runs, project_into_limits
 from controller.planner.reference import grid_reference, reference_rates
 from controller.planner.repair import batch_costs, make_feasible, runs
 from controller.planner.report import BoundWindow, PlanReport
@@ -75,7 +77,8 @@ def joints_on_grid(planner, ref, start_theta=None, through_lock: bool = True):
     if outside.any():
         rows = np.flatnonzero(outside)
         th[outside] = project_into_limits(gimbal, ref.q[outside], th[outside], limits,
-                                          ref.fam[rows, 1 - branch[rows]] + offset[rows])
+                                          ref.fam[rows, 1 - branch[rows]] + offset[rows],
+                                          _projected_runs(ref, outside, th, limits, dt))
     thd, thdd = reference_rates(gimbal, th, ref.omega, ref.omega_dot, ref.piece)
     if outside.any():  # the projected path's rates: its own central differences
         for p in np.unique(ref.piece[outside]):
@@ -91,6 +94,20 @@ def joints_on_grid(planner, ref, start_theta=None, through_lock: bool = True):
         u = (np.arange(gap.before + 1, gap.after) - gap.before) / (gap.after - gap.before)
         th[gap.before + 1:gap.after] = th[gap.before] + u[:, None] * (th[gap.after] - th[gap.before])
     return th, thd, thdd, outside, changes
+
+
+def _projected_runs(ref, outside, th, limits, dt) -> Runs:
+    """projection.Runs of the samples `outside` (K,) bool (rows in order): its runs of consecutive
+    samples (each inside one gap-free piece: gap samples are never outside), entered from and left
+    to the joints th (K, 3) of their neighbours where those are in the same piece."""
+    bounds, enter, leave = [], [], []
+    i = 0
+    for a, b in runs(outside):
+        enter.append(th[a - 1].copy() if a > 0 and ref.piece[a - 1] == ref.piece[a] else None)
+        leave.append(th[b].copy() if b < ref.n and ref.piece[b] == ref.piece[b - 1] else None)
+        bounds.append((i, i + b - a))
+        i += b - a
+    return Runs(dt, limits.velocity, bounds, enter, leave)
 
 
 def reaches_lock(gimbal, limits) -> bool:

@@ -15,18 +15,29 @@ turn are free; their turn is taken nearest the caller's reference, and where tha
 stop, the joint is held at the stop and the others are solved again with it there (a reference that
 runs past a stop never jumps a whole turn between neighbouring samples). The coefficients (A, B, M)
 are fixed quaternions dotted with the target, so the search costs a few matrix products per sample.
+
+Along a followed log (Runs) the choice is made for each run of projected samples as a whole: where
+the nearest attitude jumps from one choice of stops to another far away in the joints (a camera's
+tilt from one stop to the other, its pan half a turn round), the joints would swing through
+attitudes far from the log, and keeping to a candidate a little worse (another choice of stops, or
+the reference clamped into the limits) until the jump costs least, or never, is the better path.
 """
 from __future__ import annotations
 
 import itertools
+from dataclasses import dataclass
+from functools import partial
 
 import numpy as np
 
 from controller.rotation import quat_from_axis_angle, quat_product
 
-__all__ = ["project_into_limits", "limited_joints"]
+__all__ = ["project_into_limits", "limited_joints", "Runs", "crossing_cost", "cheapest_path", "CHUNK_ROWS"]
 
 TWO_PI = 2.0 * np.pi
+VITERBI_BLOCK = 16  # [samples] per block of a run's Viterbi pass (cheapest_path)
+CHUNK_ROWS = 1 << 15  # rows projected at once (about 100 MB at most); runs longer than this keep the nearest attitudes
+PRUNE_RAD = 0.25 * np.pi  # [rad] a run's Viterbi pass leaves out candidates always this much worse than the nearest
 
 
 def limited_joints(limits) -> np.ndarray:
@@ -51,28 +62,25 @@ def _turn_inside(t, lo, hi):
     return cand, cand <= hi + 1e-12
 
 
-def _nearest(gimbal, p, theta0, lo, hi, limited):
-    """The search of project_into_limits for the targets p (m, 4) with the joint ranges lo, hi (3,)
-    and `limited` (3,) bool (the joints whose ranges the search keeps; a joint held at a stop has
-    lo = hi there): joint angles (m, 3), a joint that is not limited on whatever turn the search
-    gives it."""
+def _candidates(gimbal, p, lo, hi, limited):
+    """Every candidate of the search of project_into_limits for the targets p (m, 4) with the joint
+    ranges lo, hi (3,) and `limited` (3,) bool (the joints whose ranges the search keeps; a joint
+    held at a stop has lo = hi there): (theta (m, C, 3), f (m, C), ok (m, C) bool, exact (C,) bool).
+    The first two are the exact solutions (both branches, f = 1), then one per choice of stops, with
+    f = |<q(theta), p>| (the cosine of half its error angle) and `ok` where its free limited joints
+    land inside their ranges. A joint that is not limited is on whatever turn the search gives it."""
     m = p.shape[0]
     axes = [_axis_quat(a) for a in gimbal.axes]
     one = np.array([1.0, 0.0, 0.0, 0.0])
-    best_f = np.full(m, -1.0)
-    best = np.zeros((m, 3))
-    # exact solutions first (both branches): inside when every limited joint fits its range
+    thetas, fs, oks = [], [], []
     sols = gimbal.inverse(p)
-    best_d = np.full(m, np.inf)
     for b in range(2):
         ok = np.ones(m, dtype=bool)
         th = sols[:, b].copy()
         for j in np.flatnonzero(limited):
             th[:, j], fits = _turn_inside(th[:, j], lo[j], hi[j])
             ok &= fits
-        d = np.abs(np.where(limited, th - theta0, (th - theta0 + np.pi) % TWO_PI - np.pi)).sum(axis=1)
-        take = ok & (d < best_d)
-        best[take], best_f[take], best_d[take] = th[take], 1.0, d[take]
+        thetas.append(th), fs.append(np.ones(m)), oks.append(ok)
     joints = np.flatnonzero(limited)
     for count in range(1, joints.size + 1):
         for fixed in itertools.combinations(joints.tolist(), count):
@@ -116,12 +124,179 @@ def _nearest(gimbal, p, theta0, lo, hi, limited):
                     if limited[j]:
                         th[:, j], fits = _turn_inside(th[:, j], lo[j], hi[j])
                         ok &= fits
-                take = ok & (f > best_f + 1e-15)
-                best[take], best_f[take] = th[take], f[take]
-    return best
+                thetas.append(th), fs.append(f), oks.append(ok)
+    exact = np.zeros(len(thetas), dtype=bool)
+    exact[:2] = True
+    return np.stack(thetas, axis=1), np.stack(fs, axis=1), np.stack(oks, axis=1), exact
 
 
-def project_into_limits(gimbal, target_q, theta0, limits, theta0_other=None):
+def _best(theta, f, ok, exact, theta0, limited):
+    """(m,) index of the candidate project_into_limits takes on its own (_candidates' arrays): the
+    exact solution inside the limits nearest theta0 (m, 3) (joints that are not limited taken
+    modulo a turn), else the inside choice of stops with the largest f (the first of near ties)."""
+    m = theta.shape[0]
+    pick = np.zeros(m, dtype=np.int64)
+    best_d = np.full(m, np.inf)
+    best_f = np.full(m, -1.0)
+    for c in np.flatnonzero(exact):
+        th = theta[:, c]
+        d = np.abs(np.where(limited, th - theta0, (th - theta0 + np.pi) % TWO_PI - np.pi)).sum(axis=1)
+        take = ok[:, c] & (d < best_d)
+        pick[take], best_f[take], best_d[take] = c, 1.0, d[take]
+    for c in np.flatnonzero(~exact):
+        take = ok[:, c] & (f[:, c] > best_f + 1e-15)
+        pick[take], best_f[take] = c, f[take, c]
+    return pick
+
+
+def _nearest(gimbal, p, theta0, lo, hi, limited):
+    """The search of project_into_limits for the targets p (m, 4) (see _candidates for lo, hi and
+    `limited`): joint angles (m, 3), a joint that is not limited on whatever turn the search gives it."""
+    theta, f, ok, exact = _candidates(gimbal, p, lo, hi, limited)
+    return theta[np.arange(p.shape[0]), _best(theta, f, ok, exact, theta0, limited)]
+
+
+@dataclass(frozen=True)
+class Runs:
+    """The rows of a projection as runs of consecutive samples of a path on a grid (spacing dt s,
+    joint velocity limits `velocity` (3,) rad/s): `bounds` [(i0, i1)) the rows of each run, `enter`
+    and `leave` per run the joints (3,) of the path's samples just before and just after it (None
+    at an end of a piece). Each run's candidates (every choice of stops, and the reference clamped
+    into the limits on either branch) are chosen for the run as a whole by the cheapest path
+    (cheapest_path): each sample costs its squared error angle times dt, each step between
+    candidates its crossing_cost; where the nearest attitudes never cost a crossing they are kept."""
+
+    dt: float
+    velocity: np.ndarray
+    bounds: list
+    enter: list
+    leave: list
+
+
+def crossing_cost(a, b, err_a, err_b, velocity, dt):
+    """The price [rad^2 s] of a step from joints a to joints b (..., 3) whose attitudes are err_a,
+    err_b (...) rad from their targets (all broadcast together): 0 where every joint covers it in dt
+    at its velocity limit (`velocity` (3,)); beyond, the excess time of the slowest joint times the
+    mean squared error of a crossing whose error rises linearly from the worse end's to M and back,
+    M = min(pi, that error + half the sum of the joints' changes) (a straight joint move turns the
+    attitude by at most the sum of its joint angles)."""
+    excess, moved = 0.0, 0.0
+    for j in range(3):
+        d = np.abs(b[..., j] - a[..., j])
+        excess = np.maximum(excess, d * (1.0 / velocity[j]))
+        moved = moved + d
+    excess = np.maximum(excess - dt, 0.0)
+    e = np.maximum(err_a, err_b)
+    top = np.minimum(np.pi, e + 0.5 * moved)
+    return excess * (e * e + e * top + top * top) * (1.0 / 3.0)
+
+
+def _keep_to_runs(runs, theta, err, ok, pick):
+    """`pick` (m,) (the nearest candidates) with the candidates theta (m, C, 3) (each on the turn
+    it would take, inside the limits), err (m, C) their error angles [rad] and ok (m, C) chosen
+    along each run of `runs` by the Viterbi pass Runs describes, in the runs where the nearest
+    ones cost a crossing."""
+    pick = pick.copy()
+    stay = np.where(ok, err * err * runs.dt, np.inf)
+    cost = partial(crossing_cost, velocity=runs.velocity, dt=runs.dt)
+    for (i0, i1), enter, leave in zip(runs.bounds, runs.enter, runs.leave):
+        n = i1 - i0
+        if n < 1 or not ok[i0:i1].any(axis=1).all():
+            continue
+        rows = np.arange(n)
+        sel = pick[i0:i1]
+        path_th, path_e = theta[i0:i1][rows, sel], err[i0:i1][rows, sel]
+        jumps = cost(path_th[:-1], path_th[1:], path_e[:-1], path_e[1:]).sum()
+        if enter is not None:
+            jumps += cost(np.asarray(enter), path_th[0], 0.0, path_e[0])
+        if leave is not None:
+            jumps += cost(path_th[-1], np.asarray(leave), path_e[-1], 0.0)
+        if not jumps > 0.0:
+            continue  # the nearest attitudes never jump: they are the cheapest path
+        # the candidates that come within PRUNE_RAD of the nearest somewhere in the run: keeping to
+        # one that never does costs more than the crossings it could spare (on 80 generated camera
+        # logs leaving those out changes no plan, and the pass's work goes with the cube of C)
+        near = err[i0:i1] <= path_e[:, None] + PRUNE_RAD
+        cols = np.flatnonzero((ok[i0:i1] & near).any(axis=0))
+        th, e, st = theta[i0:i1][:, cols], err[i0:i1][:, cols], stay[i0:i1][:, cols]
+        C = cols.size
+        step = cost(th[:-1, :, None], th[1:, None, :], e[:-1, :, None], e[1:, None, :])  # (n - 1, C, C)
+        first = st[0] + (cost(np.asarray(enter), th[0], 0.0, e[0]) if enter is not None else 0.0)
+        last = cost(th[-1], np.asarray(leave), e[-1], 0.0) if leave is not None else 0.0
+        total, chosen = cheapest_path(first, step, st, last)
+        if not total < jumps + np.sum(stay[i0:i1][rows, sel]) - 1e-12:
+            continue
+        pick[i0:i1] = cols[chosen]
+    return pick
+
+
+def cheapest_path(first, step, stay, last, block: int = VITERBI_BLOCK):
+    """The cheapest path through candidates over n samples: first (C,) the cost of each at the first
+    sample, step (n - 1, C, C) from each at sample k - 1 to each at sample k, stay (n, C) of each at
+    each sample (the first's is in `first`), last (C,) or 0 after the last. Returns (its cost, (n,)
+    its candidates). The samples go in blocks: each block's best costs from every candidate at its
+    start to every one at its end are found for all blocks at once, then the blocks are chained."""
+    n, C = stay.shape
+    nb = -(-n // block)
+    pad = nb * block - n
+    inf = np.inf
+    ident = np.where(np.eye(C, dtype=bool), 0.0, inf)
+    # padded past the end: samples that stay where they are and cost nothing
+    stp = np.concatenate((step, np.broadcast_to(ident, (pad + 1, C, C))))  # (nb * block, C, C): into sample k + 1
+    sty = np.concatenate((stay, np.zeros((pad, C))))
+    blk_step = stp.reshape(nb, block, C, C)
+    blk_stay = sty.reshape(nb, block, C)
+    into = np.ascontiguousarray(blk_step.transpose(0, 1, 3, 2))  # [b, l, to, via]: reduced over the last axis
+    R = np.broadcast_to(ident, (nb, C, C)).copy()  # from each candidate at the block's start
+    args = np.zeros((nb, block, C, C), dtype=np.int8 if C < 128 else np.int64)
+    for l in range(1, block):
+        via = R[:, :, None, :] + into[:, l - 1][:, None, :, :]  # (nb, from, to, via)
+        args[:, l] = via.argmin(axis=3)
+        R = np.take_along_axis(via, args[:, l, :, :, None], axis=3)[..., 0] + blk_stay[:, l][:, None, :]
+    starts = np.zeros((nb, C), dtype=np.int64)  # per block and end candidate: the start it came from
+    links = np.zeros((nb, C), dtype=np.int64)  # per block and start candidate: the previous block's end
+    total = first
+    for b in range(nb):
+        if b:
+            via = total[:, None] + blk_step[b - 1, block - 1]
+            links[b] = via.argmin(axis=0)
+            total = via.min(axis=0) + blk_stay[b, 0]
+        via = total[:, None] + R[b]
+        starts[b] = via.argmin(axis=0)
+        total = via.min(axis=0)
+    total = total + last
+    cur = int(np.argmin(total))
+    out = np.empty(nb * block, dtype=np.int64)
+    for b in range(nb - 1, -1, -1):
+        i = int(starts[b, cur])
+        for l in range(block - 1, 0, -1):
+            out[b * block + l] = cur
+            cur = int(args[b, l, i, cur])
+        out[b * block] = cur
+        cur = int(links[b, cur])
+    return float(total.min()), out[:n]
+
+
+def _chunks(m: int, runs):
+    """[(r0, r1, the Runs of rows r0..r1 - 1 or None)]: the rows 0..m - 1 in parts of at most
+    CHUNK_ROWS, each made of whole runs, or a run longer than that on its own (whose pass would take
+    memory in proportion: it keeps the nearest attitudes)."""
+    if runs is None:
+        return [(r0, min(m, r0 + CHUNK_ROWS), None) for r0 in range(0, m, CHUNK_ROWS)]
+    out, start, members = [], 0, []
+    for k, (i0, i1) in enumerate(runs.bounds):
+        if members and i1 - start > CHUNK_ROWS:
+            out.append((start, i0, members))
+            start, members = i0, []
+        members.append(k)
+    out.append((start, m, members))
+    # (a part longer than CHUNK_ROWS is one run: it keeps the nearest attitudes, projected in parts)
+    return [(r0, r1, Runs(runs.dt, runs.velocity, [(runs.bounds[k][0] - r0, runs.bounds[k][1] - r0) for k in ks],
+                          [runs.enter[k] for k in ks], [runs.leave[k] for k in ks]) if r1 - r0 <= CHUNK_ROWS else None)
+            for r0, r1, ks in out]
+
+
+def project_into_limits(gimbal, target_q, theta0, limits, theta0_other=None, runs=None):
     """Joint angles (m, 3) inside `limits` (controller.planner.Limits) whose attitude is nearest to
     target_q (m, 4), exactly (see the module docstring); joints that can turn a whole turn take the
     turn nearest theta0 (m, 3), and where that turn is beyond a stop they are held at it (the other
@@ -132,20 +307,54 @@ def project_into_limits(gimbal, target_q, theta0, limits, theta0_other=None):
     the nearest attitude lies on that branch (nearer to it, every joint taken modulo a turn), its
     turn is taken nearest that, not half a turn from theta0 (where either way round is as near, and
     neighbouring samples would go different ways). Where an exact solution fits, it is returned
-    (the nearer of the two branches to theta0 by the rule above, ties to the exact one)."""
+    (the nearer of the two branches to theta0 by the rule above, ties to the exact one).
+
+    `runs` (Runs), when given: the rows are runs of consecutive samples of a path, and along each
+    run the nearest attitude may give way to another candidate (see Runs) where its jumps would
+    cost more error than keeping to a worse one."""
     p = np.asarray(target_q, dtype=np.float64)
     theta0 = np.asarray(theta0, dtype=np.float64)
     m = p.shape[0]
     if m == 0:
         return np.zeros((0, 3))
+    if m > CHUNK_ROWS:  # in parts (whole runs each): the candidates of every row at once take memory
+        other = None if theta0_other is None else np.asarray(theta0_other, dtype=np.float64)
+        parts = []
+        for r0, r1, sub in _chunks(m, runs):
+            parts.append(project_into_limits(gimbal, p[r0:r1], theta0[r0:r1], limits,
+                                             None if other is None else other[r0:r1], sub))
+        return np.concatenate(parts)
     lo, hi = limits.low, limits.high
     limited = limited_joints(limits)
     turning = ~limited
-    best = _nearest(gimbal, p, theta0, lo, hi, limited)
+    theta, f, ok, exact = _candidates(gimbal, p, lo, hi, limited)
+    pick = _best(theta, f, ok, exact, theta0, limited)
     if theta0_other is not None:  # the turns from the reference on the branch the attitude is on
         other = np.asarray(theta0_other, dtype=np.float64)
-        wrapped = lambda d: np.abs((d + np.pi) % TWO_PI - np.pi).sum(axis=1)  # noqa: E731
-        theta0 = np.where((wrapped(best - other) < wrapped(best - theta0))[:, None], other, theta0)
+        wrapped = lambda d: np.abs((d + np.pi) % TWO_PI - np.pi).sum(axis=-1)  # noqa: E731
+        nearer = wrapped(theta - other[:, None]) < wrapped(theta - theta0[:, None])  # (m, C)
+        ref_c = np.where(nearer[..., None], other[:, None], theta0[:, None])
+    else:
+        ref_c = np.broadcast_to(theta0[:, None], theta.shape)
+    ref_c = np.array(ref_c)
+    if runs is not None:
+        # and the reference itself clamped into the limits (on either branch): what
+        # branches.choose_states priced, continuous with the samples around the run
+        refs = [theta0] + ([other] if theta0_other is not None else [])
+        clamped = np.stack([np.clip(r, lo, hi) for r in refs], axis=1)
+        f_clamped = np.abs(np.einsum("mci,mi->mc", gimbal.forward(clamped.reshape(-1, 3)).reshape(m, -1, 4), p))
+        theta, f = np.concatenate((theta, clamped), axis=1), np.concatenate((f, f_clamped), axis=1)
+        ok = np.concatenate((ok, np.ones(clamped.shape[:2], dtype=bool)), axis=1)
+        ref_c = np.concatenate((ref_c, np.stack(refs, axis=1)), axis=1)
+        # each candidate as it would come out: its turning joints on their turn, held at a stop
+        # where that is beyond one (its error then grows by no more than the overshoot)
+        t = np.where(turning, theta + TWO_PI * np.round((ref_c - theta) / TWO_PI), theta)
+        inside = np.clip(t, lo, hi)
+        err = 2.0 * np.arccos(np.clip(f, -1.0, 1.0)) + np.abs(t - inside).sum(axis=-1)
+        pick = _keep_to_runs(runs, inside, err, ok, pick)
+    rows = np.arange(m)
+    best = theta[rows, pick]
+    theta0 = ref_c[rows, pick].copy()
     held = np.zeros((m, 3), dtype=np.int8)  # per sample and joint: 0 free, 1 held at low, 2 at high
     rows = np.arange(m)
     while True:
