@@ -191,21 +191,39 @@ def crossing_cost(a, b, err_a, err_b, velocity, dt):
     return excess * (e * e + e * top + top * top) * (1.0 / 3.0)
 
 
-def _keep_to_runs(runs, theta, err, ok, pick):
-    """`pick` (m,) (the nearest candidates) with the candidates theta (m, C, 3) (each on the turn
-    it would take, inside the limits), err (m, C) their error angles [rad] and ok (m, C) chosen
-    along each run of `runs` by the Viterbi pass Runs describes, in the runs where the nearest
-    ones cost a crossing."""
-    pick = pick.copy()
-    stay = np.where(ok, err * err * runs.dt, np.inf)
+def _wrapped(d):
+    """|d| summed over the joints, each taken modulo a turn: (...) of d (..., 3)."""
+    return np.abs((d + np.pi) % TWO_PI - np.pi).sum(axis=-1)
+
+
+def _as_placed(theta, f, ref, lo, hi, turning):
+    """Candidates theta (..., 3) (attitudes f (...) as _candidates gives them) as they would come
+    out: their turning joints on the turn nearest ref (..., 3), held at a stop where that is beyond
+    one; (those joints, their error angles [rad], the error grown by no more than the overshoot)."""
+    t = np.where(turning, theta + TWO_PI * np.round((ref - theta) / TWO_PI), theta)
+    inside = np.clip(t, lo, hi)
+    return inside, 2.0 * np.arccos(np.clip(f, -1.0, 1.0)) + np.abs(t - inside).sum(axis=-1)
+
+
+def _keep_to_runs(runs, gimbal, p, cands, pick, pick_ref, refs, limits, turning):
+    """(rows changed, their candidates theta (k, 3), their references (k, 3) for the turns) of the
+    Viterbi pass Runs describes, in the runs where the nearest candidates `pick` (m,) cost a
+    crossing. `cands` (theta, f, ok) of _candidates for the targets p (m, 4); `pick_ref` (m, 3) the
+    references for the turns of the nearest ones; `refs` (theta0, theta0_other or None) as
+    project_into_limits is given them."""
+    theta, f, ok = cands
+    theta0, other = refs
+    lo, hi = limits.low, limits.high
     cost = partial(crossing_cost, velocity=runs.velocity, dt=runs.dt)
+    changed, out_theta, out_ref = [], [], []
     for (i0, i1), enter, leave in zip(runs.bounds, runs.enter, runs.leave):
         n = i1 - i0
-        if n < 1 or not ok[i0:i1].any(axis=1).all():
+        if n < 1:
             continue
         rows = np.arange(n)
+        th_r, f_r, ok_r, t0 = theta[i0:i1], f[i0:i1], ok[i0:i1], theta0[i0:i1]
         sel = pick[i0:i1]
-        path_th, path_e = theta[i0:i1][rows, sel], err[i0:i1][rows, sel]
+        path_th, path_e = _as_placed(th_r[rows, sel], f_r[rows, sel], pick_ref[i0:i1], lo, hi, turning)
         jumps = cost(path_th[:-1], path_th[1:], path_e[:-1], path_e[1:]).sum()
         if enter is not None:
             jumps += cost(np.asarray(enter), path_th[0], 0.0, path_e[0])
@@ -213,29 +231,51 @@ def _keep_to_runs(runs, theta, err, ok, pick):
             jumps += cost(path_th[-1], np.asarray(leave), path_e[-1], 0.0)
         if not jumps > 0.0:
             continue  # the nearest attitudes never jump: they are the cheapest path
+        # each candidate's reference for its turns: the other branch's where it is nearer that
+        if other is not None:
+            o = other[i0:i1]
+            ref_c = np.where((_wrapped(th_r - o[:, None]) < _wrapped(th_r - t0[:, None]))[..., None], o[:, None],
+                             t0[:, None])
+        else:
+            ref_c = np.broadcast_to(t0[:, None], th_r.shape)
+        # and the reference itself clamped into the limits (on either branch): what
+        # branches.choose_states priced, continuous with the samples around the run
+        own_refs = [t0] + ([other[i0:i1]] if other is not None else [])
+        clamped = np.stack([np.clip(r, lo, hi) for r in own_refs], axis=1)
+        f_clamped = np.abs(np.einsum("nci,ni->nc", gimbal.forward(clamped.reshape(-1, 3)).reshape(n, -1, 4), p[i0:i1]))
+        th_r, f_r = np.concatenate((th_r, clamped), axis=1), np.concatenate((f_r, f_clamped), axis=1)
+        ok_r = np.concatenate((ok_r, np.ones(clamped.shape[:2], dtype=bool)), axis=1)
+        ref_c = np.concatenate((ref_c, np.stack(own_refs, axis=1)), axis=1)
+        placed, err = _as_placed(th_r, f_r, ref_c, lo, hi, turning)
         # the candidates that come within PRUNE_RAD of the nearest somewhere in the run: keeping to
         # one that never does costs more than the crossings it could spare (on 80 generated camera
         # logs leaving those out changes no plan, and the pass's work goes with the cube of C)
-        near = err[i0:i1] <= path_e[:, None] + PRUNE_RAD
-        cols = np.flatnonzero((ok[i0:i1] & near).any(axis=0))
-        th, e, st = theta[i0:i1][:, cols], err[i0:i1][:, cols], stay[i0:i1][:, cols]
-        C = cols.size
+        cols = np.flatnonzero((ok_r & (err <= path_e[:, None] + PRUNE_RAD)).any(axis=0))
+        th, e = placed[:, cols], err[:, cols]
+        st = np.where(ok_r[:, cols], e * e * runs.dt, np.inf)
         step = cost(th[:-1, :, None], th[1:, None, :], e[:-1, :, None], e[1:, None, :])  # (n - 1, C, C)
         first = st[0] + (cost(np.asarray(enter), th[0], 0.0, e[0]) if enter is not None else 0.0)
         last = cost(th[-1], np.asarray(leave), e[-1], 0.0) if leave is not None else 0.0
         total, chosen = cheapest_path(first, step, st, last)
-        if not total < jumps + np.sum(stay[i0:i1][rows, sel]) - 1e-12:
+        if not total < jumps + np.sum(np.where(ok_r[rows, sel], path_e * path_e * runs.dt, np.inf)) - 1e-12:
             continue
-        pick[i0:i1] = cols[chosen]
-    return pick
+        chosen = cols[chosen]
+        changed.append(np.arange(i0, i1))
+        out_theta.append(th_r[rows, chosen])
+        out_ref.append(ref_c[rows, chosen])
+    if not changed:
+        return np.zeros(0, dtype=np.int64), np.zeros((0, 3)), np.zeros((0, 3))
+    return np.concatenate(changed), np.concatenate(out_theta), np.concatenate(out_ref)
 
 
 def cheapest_path(first, step, stay, last, block: int = VITERBI_BLOCK):
     """The cheapest path through candidates over n samples: first (C,) the cost of each at the first
     sample, step (n - 1, C, C) from each at sample k - 1 to each at sample k, stay (n, C) of each at
     each sample (the first's is in `first`), last (C,) or 0 after the last. Returns (its cost, (n,)
-    its candidates). The samples go in blocks: each block's best costs from every candidate at its
-    start to every one at its end are found for all blocks at once, then the blocks are chained."""
+    its candidates; of paths that cost the same, which one depends on `block`). The samples go in
+    blocks: each block's best costs from every candidate at its start to every one at its end are
+    found for all blocks at once, then the blocks are chained, and the path is read back through
+    every block at once."""
     n, C = stay.shape
     nb = -(-n // block)
     pad = nb * block - n
@@ -265,16 +305,21 @@ def cheapest_path(first, step, stay, last, block: int = VITERBI_BLOCK):
         starts[b] = via.argmin(axis=0)
         total = via.min(axis=0)
     total = total + last
+    # back through the blocks (each one's start and end), then through every block at once
+    ends, begins = np.empty(nb, dtype=np.int64), np.empty(nb, dtype=np.int64)
     cur = int(np.argmin(total))
-    out = np.empty(nb * block, dtype=np.int64)
     for b in range(nb - 1, -1, -1):
-        i = int(starts[b, cur])
-        for l in range(block - 1, 0, -1):
-            out[b * block + l] = cur
-            cur = int(args[b, l, i, cur])
-        out[b * block] = cur
-        cur = int(links[b, cur])
-    return float(total.min()), out[:n]
+        ends[b] = cur
+        begins[b] = starts[b, cur]
+        cur = int(links[b, begins[b]])
+    out = np.empty((nb, block), dtype=np.int64)
+    blocks = np.arange(nb)
+    cur = ends
+    for l in range(block - 1, 0, -1):
+        out[:, l] = cur
+        cur = args[blocks, l, begins, cur].astype(np.int64)
+    out[:, 0] = cur
+    return float(total.min()), out.reshape(-1)[:n]
 
 
 def _chunks(m: int, runs):
@@ -329,32 +374,17 @@ def project_into_limits(gimbal, target_q, theta0, limits, theta0_other=None, run
     turning = ~limited
     theta, f, ok, exact = _candidates(gimbal, p, lo, hi, limited)
     pick = _best(theta, f, ok, exact, theta0, limited)
-    if theta0_other is not None:  # the turns from the reference on the branch the attitude is on
-        other = np.asarray(theta0_other, dtype=np.float64)
-        wrapped = lambda d: np.abs((d + np.pi) % TWO_PI - np.pi).sum(axis=-1)  # noqa: E731
-        nearer = wrapped(theta - other[:, None]) < wrapped(theta - theta0[:, None])  # (m, C)
-        ref_c = np.where(nearer[..., None], other[:, None], theta0[:, None])
-    else:
-        ref_c = np.broadcast_to(theta0[:, None], theta.shape)
-    ref_c = np.array(ref_c)
-    if runs is not None:
-        # and the reference itself clamped into the limits (on either branch): what
-        # branches.choose_states priced, continuous with the samples around the run
-        refs = [theta0] + ([other] if theta0_other is not None else [])
-        clamped = np.stack([np.clip(r, lo, hi) for r in refs], axis=1)
-        f_clamped = np.abs(np.einsum("mci,mi->mc", gimbal.forward(clamped.reshape(-1, 3)).reshape(m, -1, 4), p))
-        theta, f = np.concatenate((theta, clamped), axis=1), np.concatenate((f, f_clamped), axis=1)
-        ok = np.concatenate((ok, np.ones(clamped.shape[:2], dtype=bool)), axis=1)
-        ref_c = np.concatenate((ref_c, np.stack(refs, axis=1)), axis=1)
-        # each candidate as it would come out: its turning joints on their turn, held at a stop
-        # where that is beyond one (its error then grows by no more than the overshoot)
-        t = np.where(turning, theta + TWO_PI * np.round((ref_c - theta) / TWO_PI), theta)
-        inside = np.clip(t, lo, hi)
-        err = 2.0 * np.arccos(np.clip(f, -1.0, 1.0)) + np.abs(t - inside).sum(axis=-1)
-        pick = _keep_to_runs(runs, inside, err, ok, pick)
     rows = np.arange(m)
     best = theta[rows, pick]
-    theta0 = ref_c[rows, pick].copy()
+    refs = (theta0, None if theta0_other is None else np.asarray(theta0_other, dtype=np.float64))
+    if refs[1] is not None:  # the turns from the reference on the branch the attitude is on
+        theta0 = np.where((_wrapped(best - refs[1]) < _wrapped(best - theta0))[:, None], refs[1], theta0)
+    if runs is not None:
+        changed, run_theta, run_ref = _keep_to_runs(runs, gimbal, p, (theta, f, ok), pick, theta0, refs, limits,
+                                                    turning)
+        best[changed] = run_theta
+        theta0 = theta0.copy()
+        theta0[changed] = run_ref
     held = np.zeros((m, 3), dtype=np.int8)  # per sample and joint: 0 free, 1 held at low, 2 at high
     rows = np.arange(m)
     while True:
