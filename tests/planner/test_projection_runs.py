@@ -3,8 +3,9 @@ nearest attitude jumps far in the joints (a camera's tilt from one stop to the o
 a turn round), the projection keeps to a slightly worse candidate while that costs less than the
 swing. The cheapest path (a blocked Viterbi pass) is the cheapest of all paths; the chosen path
 never costs more than the per-sample nearest ones, and is bit for bit that path where it never
-jumps; and on hand-held logs out of the camera's reach the followed reference swings stop to stop
-less often and the plan gains on the causal baseline."""
+jumps; a long projection goes in parts of whole runs; and on hand-held logs out of the camera's
+reach the followed reference swings stop to stop less often and the plan gains on the causal
+baseline."""
 import itertools
 
 import numpy as np
