@@ -28,7 +28,7 @@ import numpy as np
 import ruckig
 
 from controller.planner.limits import Limits
-from controller.planner.transitions import RATE_MARGIN, planning_limits
+from controller.planner.transitions import RATE_MARGIN, arrival_rates, planning_limits
 
 __all__ = ["chain_joint", "JointWindows", "ChainResult", "CHAIN_STEP", "SegmentPlanner", "evaluate_segments", "holder",
            "next_anchor", "stoppable", "stoppable_start", "sooner_turn", "STOP_SLACK_RAD"]
@@ -453,14 +453,16 @@ def stoppable(limits: Limits, p, v, a):
 
 def stoppable_start(limits: Limits, p, v, a):
     """The state (p, v, a) (3,) each a chain starts from at sample 0 when the log's first state
-    (p, v, a) moves faster than the limits hold or than the joints could stop before a stop:
-    its rates clipped as a chain's targets are (holder), and slowed until it can (stoppable)."""
+    (p, v, a) moves faster than the limits hold, than a move from rest could arrive in, or than the
+    joints could stop before a stop: its rates clipped as a chain's targets are (holder) and as an
+    arrival's (transitions.arrival_rates), and slowed until it can stop (stoppable)."""
     pl = planning_limits(limits)
     out_v, out_a = np.empty(3), np.empty(3)
     for j in range(3):
         hold = holder(float(pl.velocity[j]), float(pl.acceleration[j]), float(pl.jerk[j]), float(limits.low[j]),
                        float(limits.high[j]))
         out_v[j], out_a[j] = hold(float(v[j]), float(a[j]), float(p[j]))
+    out_v, out_a = (np.array(x, dtype=float) for x in arrival_rates(pl, out_v, out_a))
     p = np.array(p, dtype=float)
     for _ in range(100):  # close to a stop the jerk limit, not the acceleration, sets how soon it stops
         slow = ~stoppable(limits, p[None], out_v[None], out_a[None])[0]

@@ -17,7 +17,8 @@ from controller.planner.feasibility import OK, piece_codes, position_jumps
 from controller.planner.limits import Limits
 from controller.planner.lock_pass import repair_lock_passes
 from controller.planner.smoothing import blend_weights, choose_guide, smooth_run, smoothed
-from controller.planner.transitions import ACC_PLANNING_FRACTION, JERK_PLANNING_FRACTION, planning_limits, target_rates
+from controller.planner.transitions import (ACC_PLANNING_FRACTION, JERK_PLANNING_FRACTION, arrival_rates, planning_limits,
+                                           target_rates)
 from controller.planner.zero_phase import smooth_reference
 
 __all__ = ["repair_reference", "Repaired", "runs", "make_feasible", "batch_costs"]
@@ -239,6 +240,14 @@ def _anchors(limits: Limits, code, sp, sv, sa, valid):
     return holdable, (code == OK) & holdable & valid, (code != OK) & valid
 
 
+def _first_ok(limits: Limits, holdable, sv, sa):
+    """(3,) bool: the joints whose state at sample 0 (of sv, sa (K, 3)) can be held (`holdable`
+    (K, 3)) and arrived in (transitions.arrival_rates): a move from rest to the log's start ends in
+    it, where the plan goes on from it."""
+    tv, ta = arrival_rates(planning_limits(limits), sv[0], sa[0])
+    return holdable[0] & (tv == sv[0]) & (ta == sa[0])
+
+
 def make_feasible(limits: Limits, piece, gap_spans, th, thd, thdd, code, lock, dt, multi_turn, score=None) -> Repaired:
     """The whole step: the reference th, thd, thdd (K, 3) with its feasibility `code` (K, 3) under
     `limits`, smoothed where a rate limit breaks (zero_phase.smooth_reference; near the lock,
@@ -248,7 +257,7 @@ def make_feasible(limits: Limits, piece, gap_spans, th, thd, thdd, code, lock, d
     valid = (piece >= 0)[:, None]
     K = th.shape[0]
     if not gap_spans and not ((code != OK) & valid).any():
-        tv0, ta0 = target_rates(planning_limits(limits), thd[:1], thdd[:1])
+        tv0, ta0 = arrival_rates(planning_limits(limits), thd[:1], thdd[:1])
         if np.array_equal(tv0, thd[:1]) and np.array_equal(ta0, thdd[:1]):  # feasible: the reference itself
             return Repaired(th.copy(), thd.copy(), thdd.copy(), np.zeros((K, 3), dtype=bool), [], [])
     sp, sv, sa, smoothed = smooth_reference(limits, piece, th, thd, thdd, code, lock != 0, dt)
@@ -262,8 +271,9 @@ def make_feasible(limits: Limits, piece, gap_spans, th, thd, thdd, code, lock, d
         code = piece_codes(limits, piece, sp, sv, sa, dt)
     holdable, anchorable, bad = _anchors(limits, code, sp, sv, sa, valid)
     start_state = None
-    if not holdable[0].all():  # the first sample moves faster than the limits hold: start clipped
-        bad[0] |= ~holdable[0]
+    first = _first_ok(limits, holdable, sv, sa)
+    if not first.all():  # the first sample moves faster than the limits hold or a move can arrive: start clipped
+        bad[0] |= ~first
         anchorable[0] = False
         start_state = stoppable_start(limits, sp[0], sv[0], sa[0])
     fixed = np.zeros(th.shape, dtype=bool)
@@ -274,7 +284,7 @@ def make_feasible(limits: Limits, piece, gap_spans, th, thd, thdd, code, lock, d
             code = piece_codes(limits, piece, sp, sv, sa, dt)
             holdable, anchorable, bad = _anchors(limits, code, sp, sv, sa, valid)
             if start_state is not None:
-                bad[0] |= ~holdable[0]
+                bad[0] |= ~_first_ok(limits, holdable, sv, sa)
                 anchorable[0] = False
     # a step the velocities do not explain, away from the lock, is a discontinuity of the reference
     # (an unwind, a branch switch): crossed by one transition; near the lock it is a fast flip of t1, t3

@@ -11,7 +11,7 @@ import ruckig
 from controller.planner.limits import Limits
 from controller.planner.joint_trajectory import JointTrajectory
 
-__all__ = ["ruckig_between", "ruckig_to_rest", "joint_move", "planning_limits", "target_rates", "RATE_MARGIN",
+__all__ = ["ruckig_between", "ruckig_to_rest", "joint_move", "planning_limits", "target_rates", "arrival_rates", "RATE_MARGIN",
            "JERK_PLANNING_FRACTION", "ACC_PLANNING_FRACTION"]
 
 # ruckig plans with these fractions of the jerk and acceleration limits, so that the quintic
@@ -35,6 +35,17 @@ def target_rates(limits: Limits, v, a):
     return v, a
 
 
+def arrival_rates(limits: Limits, v, a):
+    """target_rates, and where the acceleration a decreases |v|, no more of it than a ramp at the
+    jerk limit could have built before v: (v, a) clipped to a state a move can arrive in (ruckig
+    refuses a target whose velocity must have been past its limit just before it, and a lead-in
+    from rest must arrive in the state the motion after it starts from)."""
+    v, a = target_rates(limits, v, a)
+    room = np.sqrt(np.maximum(2.0 * limits.jerk * (RATE_MARGIN * limits.velocity - np.abs(v)), 0.0)) * RATE_MARGIN
+    inward = (np.sign(a) == -np.sign(v)) & (v != 0.0)
+    return v, np.where(inward, np.clip(a, -room, room), a)
+
+
 def _ruckig_input(limits: Limits, p0, v0, a0, p1, v1, a1):
     inp = ruckig.InputParameter(3)
     vmax, amax = limits.velocity, limits.acceleration
@@ -42,7 +53,7 @@ def _ruckig_input(limits: Limits, p0, v0, a0, p1, v1, a1):
     inp.current_velocity = list(map(float, np.clip(v0, -vmax, vmax)))
     inp.current_acceleration = list(map(float, np.clip(a0, -amax, amax)))
     inp.target_position = list(map(float, p1))
-    tv, ta = target_rates(limits, np.asarray(v1, dtype=float), np.asarray(a1, dtype=float))
+    tv, ta = arrival_rates(limits, np.asarray(v1, dtype=float), np.asarray(a1, dtype=float))
     inp.target_velocity = list(map(float, tv))
     inp.target_acceleration = list(map(float, ta))
     inp.max_velocity = list(map(float, vmax))
