@@ -1,6 +1,6 @@
 """Jerk-limited, time-optimal transitions between two joint states with ruckig (the lead-in, gap
 bridges and moves to rest of the planner): the limits handed to ruckig and the target states it
-can hold."""
+can hold and arrive in."""
 from __future__ import annotations
 
 import math
