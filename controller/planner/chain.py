@@ -454,8 +454,9 @@ def stoppable(limits: Limits, p, v, a):
 def stoppable_start(limits: Limits, p, v, a):
     """The state (p, v, a) (3,) each a chain starts from at sample 0 when the log's first state
     (p, v, a) moves faster than the limits hold, than a move from rest could arrive in, or than the
-    joints could stop before a stop: its rates clipped as a chain's targets are (holder) and as an
-    arrival's (transitions.arrival_rates), and slowed until it can stop (stoppable)."""
+    joints could stop before a stop or have come from rest without passing one: its rates clipped
+    as a chain's targets are (holder) and as an arrival's (transitions.arrival_rates), and slowed
+    until it can stop either way (stoppable, forwards and backwards in time)."""
     pl = planning_limits(limits)
     out_v, out_a = np.empty(3), np.empty(3)
     for j in range(3):
@@ -465,7 +466,10 @@ def stoppable_start(limits: Limits, p, v, a):
     out_v, out_a = (np.array(x, dtype=float) for x in arrival_rates(pl, out_v, out_a))
     p = np.array(p, dtype=float)
     for _ in range(100):  # close to a stop the jerk limit, not the acceleration, sets how soon it stops
-        slow = ~stoppable(limits, p[None], out_v[None], out_a[None])[0]
+        # (and run backwards, the state must stop before the stop behind it: a move from rest that
+        # ends in it comes from that side without passing the stop)
+        slow = ~(stoppable(limits, p[None], out_v[None], out_a[None])[0] &
+                 stoppable(limits, p[None], -out_v[None], out_a[None])[0])
         if not slow.any():
             break
         out_v[slow] *= 0.8

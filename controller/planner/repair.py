@@ -240,12 +240,14 @@ def _anchors(limits: Limits, code, sp, sv, sa, valid):
     return holdable, (code == OK) & holdable & valid, (code != OK) & valid
 
 
-def _first_ok(limits: Limits, holdable, sv, sa):
-    """(3,) bool: the joints whose state at sample 0 (of sv, sa (K, 3)) can be held (`holdable`
-    (K, 3)) and arrived in (transitions.arrival_rates): a move from rest to the log's start ends in
-    it, where the plan goes on from it."""
+def _first_ok(limits: Limits, holdable, sp, sv, sa):
+    """(3,) bool: the joints whose state at sample 0 (of sp, sv, sa (K, 3)) can be held (`holdable`
+    (K, 3)) and arrived in (transitions.arrival_rates), from a side that does not pass a stop (run
+    backwards in time it stops before the stop behind it: chain.stoppable with the velocity
+    reversed): a move from rest to the log's start ends in it, where the plan goes on from it."""
     tv, ta = arrival_rates(planning_limits(limits), sv[0], sa[0])
-    return holdable[0] & (tv == sv[0]) & (ta == sa[0])
+    behind = stoppable(limits, sp[:1], -sv[:1], sa[:1])[0]
+    return holdable[0] & (tv == sv[0]) & (ta == sa[0]) & behind
 
 
 def make_feasible(limits: Limits, piece, gap_spans, th, thd, thdd, code, lock, dt, multi_turn, score=None) -> Repaired:
@@ -258,7 +260,8 @@ def make_feasible(limits: Limits, piece, gap_spans, th, thd, thdd, code, lock, d
     K = th.shape[0]
     if not gap_spans and not ((code != OK) & valid).any():
         tv0, ta0 = arrival_rates(planning_limits(limits), thd[:1], thdd[:1])
-        if np.array_equal(tv0, thd[:1]) and np.array_equal(ta0, thdd[:1]):  # feasible: the reference itself
+        behind = stoppable(limits, th[:1], -thd[:1], thdd[:1]).all()
+        if behind and np.array_equal(tv0, thd[:1]) and np.array_equal(ta0, thdd[:1]):  # feasible: the reference itself
             return Repaired(th.copy(), thd.copy(), thdd.copy(), np.zeros((K, 3), dtype=bool), [], [])
     sp, sv, sa, smoothed = smooth_reference(limits, piece, th, thd, thdd, code, lock != 0, dt)
     # a joint on its stop (where the projection holds it) does not move on past it
@@ -271,7 +274,7 @@ def make_feasible(limits: Limits, piece, gap_spans, th, thd, thdd, code, lock, d
         code = piece_codes(limits, piece, sp, sv, sa, dt)
     holdable, anchorable, bad = _anchors(limits, code, sp, sv, sa, valid)
     start_state = None
-    first = _first_ok(limits, holdable, sv, sa)
+    first = _first_ok(limits, holdable, sp, sv, sa)
     if not first.all():  # the first sample moves faster than the limits hold or a move can arrive: start clipped
         bad[0] |= ~first
         anchorable[0] = False
@@ -284,7 +287,7 @@ def make_feasible(limits: Limits, piece, gap_spans, th, thd, thdd, code, lock, d
             code = piece_codes(limits, piece, sp, sv, sa, dt)
             holdable, anchorable, bad = _anchors(limits, code, sp, sv, sa, valid)
             if start_state is not None:
-                bad[0] |= ~_first_ok(limits, holdable, sv, sa)
+                bad[0] |= ~_first_ok(limits, holdable, sp, sv, sa)
                 anchorable[0] = False
     # a step the velocities do not explain, away from the lock, is a discontinuity of the reference
     # (an unwind, a branch switch): crossed by one transition; near the lock it is a fast flip of t1, t3

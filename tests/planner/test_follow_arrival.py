@@ -1,8 +1,9 @@
 """A followed log's first state is one a move from rest can arrive in: a log that starts near a
 joint's velocity limit while slowing down (its velocity just before must have been past the
-limit) starts the plan from a state a lead-in can end in, so the lead-in from start_theta, and
-replay's move from where the joints are (Planner.joint_move to the plan's first state), join the
-plan without a step in acceleration, and the whole move keeps every limit."""
+limit), or at a stop moving away from it (it must have come from beyond the stop), starts the plan
+from a state a lead-in can end in, so the lead-in from start_theta, and replay's move from where
+the joints are (Planner.joint_move to the plan's first state), join the plan without a step in
+acceleration and without passing a stop, and the whole move keeps every limit."""
 import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -66,3 +67,25 @@ def test_arrival_rates_clip_only_what_slows_a_joint_faster_than_it_could_have_sp
     # speeding up (outward) is target_rates' business, and at rest nothing is clipped
     tv, ta = arrival_rates(pl, np.zeros(3), np.array([5.0, -5.0, 0.0]))
     np.testing.assert_array_equal(ta, [5.0, -5.0, 0.0])
+
+
+@settings(max_examples=12, deadline=None)
+@given(st.sampled_from([-1.0, 1.0]), st.floats(0.01, 0.5), st.floats(10.0, 120.0), st.floats(0.0, 1000.0))
+def test_a_log_that_starts_at_a_stop_moving_away_is_joined_from_rest_without_passing_the_stop(rigs, side, gap_deg,
+                                                                                             v_dps, a_dps2):
+    # the camera's roll starts a hair inside its stop, already moving away from it: to arrive in
+    # that state from rest a move must come from beyond the stop, so the plan starts slower
+    rig, planner = rigs["camera_gimbal"]
+    stop = float(planner.limits.high[1] if side > 0 else planner.limits.low[1])
+    t = np.arange(0.0, 0.25, 1.0 / 400.0)  # (it ends well inside the other stop)
+    theta = np.zeros((t.size, 3))
+    theta[:, 1] = stop - side * (np.radians(gap_deg) + np.radians(v_dps) * t + 0.5 * np.radians(a_dps2) * t * t)
+    q = rig.gimbal.forward(theta)
+    start = np.radians([0.0, 0.0, 0.0])
+    traj, _ = planner.follow(t, q, start_theta=start)
+    usage = measure(traj, planner.limits)
+    assert not usage.position_miss.any() and usage.worst() <= 1.005, usage
+    traj, _ = planner.follow(t, q)
+    move = planner.joint_move(start, traj.theta[0], traj.theta_dot[0], traj.theta_ddot[0])
+    usage = measure(move, planner.limits)
+    assert not usage.position_miss.any() and usage.worst() <= 1.005, usage
