@@ -240,14 +240,19 @@ def _anchors(limits: Limits, code, sp, sv, sa, valid):
     return holdable, (code == OK) & holdable & valid, (code != OK) & valid
 
 
-def _first_ok(limits: Limits, holdable, sp, sv, sa):
-    """(3,) bool: the joints whose state at sample 0 (of sp, sv, sa (K, 3)) can be held (`holdable`
-    (K, 3)) and arrived in (transitions.arrival_rates), from a side that does not pass a stop (run
-    backwards in time it stops before the stop behind it: chain.stoppable with the velocity
-    reversed): a move from rest to the log's start ends in it, where the plan goes on from it."""
+def _arrivable(limits: Limits, sp, sv, sa):
+    """(3,) bool: the joints whose state at sample 0 (of sp, sv, sa (K, 3)) a move from rest can
+    arrive in (transitions.arrival_rates), from a side that does not pass a stop (run backwards in
+    time it stops before the stop behind it: chain.stoppable with the velocity reversed): a move
+    from rest to the log's start ends in it, where the plan goes on from it."""
     tv, ta = arrival_rates(planning_limits(limits), sv[0], sa[0])
-    behind = stoppable(limits, sp[:1], -sv[:1], sa[:1])[0]
-    return holdable[0] & (tv == sv[0]) & (ta == sa[0]) & behind
+    return (tv == sv[0]) & (ta == sa[0]) & stoppable(limits, sp[:1], -sv[:1], sa[:1])[0]
+
+
+def _first_ok(limits: Limits, holdable, sp, sv, sa):
+    """(3,) bool: the joints whose state at sample 0 can be held (`holdable` (K, 3)) and arrived in
+    (_arrivable)."""
+    return holdable[0] & _arrivable(limits, sp, sv, sa)
 
 
 def make_feasible(limits: Limits, piece, gap_spans, th, thd, thdd, code, lock, dt, multi_turn, score=None) -> Repaired:
@@ -259,9 +264,7 @@ def make_feasible(limits: Limits, piece, gap_spans, th, thd, thdd, code, lock, d
     valid = (piece >= 0)[:, None]
     K = th.shape[0]
     if not gap_spans and not ((code != OK) & valid).any():
-        tv0, ta0 = arrival_rates(planning_limits(limits), thd[:1], thdd[:1])
-        behind = stoppable(limits, th[:1], -thd[:1], thdd[:1]).all()
-        if behind and np.array_equal(tv0, thd[:1]) and np.array_equal(ta0, thdd[:1]):  # feasible: the reference itself
+        if _arrivable(limits, th, thd, thdd).all():  # feasible: the reference itself
             return Repaired(th.copy(), thd.copy(), thdd.copy(), np.zeros((K, 3), dtype=bool), [], [])
     sp, sv, sa, smoothed = smooth_reference(limits, piece, th, thd, thdd, code, lock != 0, dt)
     # a joint on its stop (where the projection holds it) does not move on past it

@@ -21,15 +21,21 @@ ACC_PLANNING_FRACTION = 0.99
 RATE_MARGIN = 0.999  # targets handed to ruckig stay this fraction inside the limits
 
 
+def _jerk_room(limits: Limits, v):
+    """The most acceleration [rad/s^2] (3,) a joint at velocity v can have that a ramp at the jerk
+    limit takes to or from zero before |v| reaches RATE_MARGIN of its limit (with RATE_MARGIN to spare)."""
+    return np.sqrt(np.maximum(2.0 * limits.jerk * (RATE_MARGIN * limits.velocity - np.abs(v)), 0.0)) * RATE_MARGIN
+
+
 def target_rates(limits: Limits, v, a):
     """Target velocity v and acceleration a (3,) [rad/s, rad/s^2] clipped so that the state is
     inside RATE_MARGIN of `limits` and can be held: an acceleration that increases |v| must leave
     room to ramp to zero under the jerk limit before v reaches its limit. Non-finite values -> 0.
     Returns (v, a)."""
-    vmax, amax, jmax = limits.velocity, limits.acceleration, limits.jerk
+    vmax, amax = limits.velocity, limits.acceleration
     v = np.clip(np.where(np.isfinite(v), v, 0.0), -RATE_MARGIN * vmax, RATE_MARGIN * vmax)
     a = np.clip(np.where(np.isfinite(a), a, 0.0), -RATE_MARGIN * amax, RATE_MARGIN * amax)
-    room = np.sqrt(np.maximum(2.0 * jmax * (RATE_MARGIN * vmax - np.abs(v)), 0.0)) * RATE_MARGIN
+    room = _jerk_room(limits, v)
     outward = np.sign(a) == np.sign(v)
     a = np.where(outward, np.clip(a, -room, room), a)
     return v, a
@@ -41,7 +47,7 @@ def arrival_rates(limits: Limits, v, a):
     refuses a target whose velocity must have been past its limit just before it, and a lead-in
     from rest must arrive in the state the motion after it starts from)."""
     v, a = target_rates(limits, v, a)
-    room = np.sqrt(np.maximum(2.0 * limits.jerk * (RATE_MARGIN * limits.velocity - np.abs(v)), 0.0)) * RATE_MARGIN
+    room = _jerk_room(limits, v)
     inward = (np.sign(a) == -np.sign(v)) & (v != 0.0)
     return v, np.where(inward, np.clip(a, -room, room), a)
 

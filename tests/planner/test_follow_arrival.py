@@ -27,6 +27,21 @@ def _slowing_log(gimbal, joint, sign, v_frac, decel_dps2, vmax):
     return t, gimbal.forward(theta)
 
 
+def _joined_from_rest(planner, t, q, start):
+    """The log (t, q) planned with a lead-in from rest at `start` keeps every limit (no step in
+    acceleration where they meet, no stop passed); planned on its first sample, the move from rest
+    that replay makes to that sample ends exactly in the plan's first state and keeps every limit."""
+    traj, _ = planner.follow(t, q, start_theta=start)
+    usage = measure(traj, planner.limits)
+    assert not usage.position_miss.any() and usage.worst() <= 1.005, usage
+    traj, _ = planner.follow(t, q)
+    move = planner.joint_move(start, traj.theta[0], traj.theta_dot[0], traj.theta_ddot[0])
+    np.testing.assert_allclose(move.theta_dot[-1], traj.theta_dot[0], atol=1e-9)
+    np.testing.assert_allclose(move.theta_ddot[-1], traj.theta_ddot[0], atol=1e-9)
+    usage = measure(move, planner.limits)
+    assert not usage.position_miss.any() and usage.worst() <= 1.005, usage
+
+
 @settings(max_examples=12, deadline=None)
 @given(st.sampled_from([0, 2]), st.sampled_from([-1.0, 1.0]), st.floats(0.97, 0.999), st.floats(900.0, 2300.0))
 def test_a_log_that_starts_slowing_from_full_speed_is_joined_from_rest_inside_every_limit(rigs, joint, sign,
@@ -38,19 +53,9 @@ def test_a_log_that_starts_slowing_from_full_speed_is_joined_from_rest_inside_ev
     pl = planning_limits(planner.limits)
     v0, a0 = np.zeros(3), np.zeros(3)
     v0[joint], a0[joint] = sign * v_frac * vmax, -sign * np.radians(decel)
-    tv, ta = arrival_rates(pl, v0, a0)
+    _, ta = arrival_rates(pl, v0, a0)
     assert ta[joint] != a0[joint]
-    # a plan with a lead-in from rest keeps every limit (no step in acceleration where they meet)
-    start = np.radians([10.0, 0.0, 0.0])
-    traj, report = planner.follow(t, q, start_theta=start)
-    usage = measure(traj, planner.limits)
-    assert not usage.position_miss.any() and usage.worst() <= 1.005, usage
-    # a plan on the first sample, then the move from rest that replay makes to its first state
-    traj, _ = planner.follow(t, q)
-    move = planner.joint_move(start, traj.theta[0], traj.theta_dot[0], traj.theta_ddot[0])
-    np.testing.assert_allclose(move.theta_dot[-1], traj.theta_dot[0], atol=1e-9)
-    np.testing.assert_allclose(move.theta_ddot[-1], traj.theta_ddot[0], atol=1e-9)
-    assert measure(move, planner.limits).worst() <= 1.005
+    _joined_from_rest(planner, t, q, np.radians([10.0, 0.0, 0.0]))
 
 
 def test_arrival_rates_clip_only_what_slows_a_joint_faster_than_it_could_have_sped_up(rigs):
@@ -80,12 +85,4 @@ def test_a_log_that_starts_at_a_stop_moving_away_is_joined_from_rest_without_pas
     t = np.arange(0.0, 0.25, 1.0 / 400.0)  # (it ends well inside the other stop)
     theta = np.zeros((t.size, 3))
     theta[:, 1] = stop - side * (np.radians(gap_deg) + np.radians(v_dps) * t + 0.5 * np.radians(a_dps2) * t * t)
-    q = rig.gimbal.forward(theta)
-    start = np.radians([0.0, 0.0, 0.0])
-    traj, _ = planner.follow(t, q, start_theta=start)
-    usage = measure(traj, planner.limits)
-    assert not usage.position_miss.any() and usage.worst() <= 1.005, usage
-    traj, _ = planner.follow(t, q)
-    move = planner.joint_move(start, traj.theta[0], traj.theta_dot[0], traj.theta_ddot[0])
-    usage = measure(move, planner.limits)
-    assert not usage.position_miss.any() and usage.worst() <= 1.005, usage
+    _joined_from_rest(planner, t, rig.gimbal.forward(theta), np.zeros(3))
