@@ -130,15 +130,16 @@ def evaluate_segments(segs, dt):
     """Sample the ruckig segments `segs` [(first sample k0, count n, trajectory)] at k0 + 1 .. k0 + n
     (times dt, 2 dt, ... after each segment's start): (sample indices (M,), p, v, a (M,)). Piecewise
     cubic from each profile's phases, vectorised; a profile with a brake or acceleration pre-phase
-    is sampled with ruckig itself."""
-    slow_idx, slow_vals = [], []
+    is sampled with ruckig itself. The samples come segment by segment, in the order of `segs`."""
+    slow_idx, slow_vals, slow_at = [], [], []
     k0s, ns, durs, P, V, A, Jk = [], [], [], [], [], [], []
-    for k0, n, traj in segs:
+    for i, (k0, n, traj) in enumerate(segs):
         prof = traj.profiles[0][0]
         if prof.brake.duration > 0.0 or prof.accel.duration > 0.0:
             local = np.arange(1, n + 1) * dt
             slow_idx.append(k0 + np.arange(1, n + 1))
-            slow_vals.append(np.array([[x[0] for x in traj.at_time(float(t))] for t in local]))
+            slow_vals.append(np.array([[x[0] for x in traj.at_time(float(t))] for t in local]).reshape(n, 3))
+            slow_at.append(i)
             continue
         # seven jerk phases, then (past the end) the end state at constant acceleration, as ruckig does
         k0s.append(k0)
@@ -163,9 +164,11 @@ def evaluate_segments(segs, dt):
         out_idx.append(np.array(k0s, dtype=np.int64)[seg] + step)
         out.append(np.stack((p0 + d * (v0 + d * (0.5 * a0 + d * jk / 6.0)), v0 + d * (a0 + 0.5 * d * jk), a0 + d * jk),
                             axis=1))
-    if slow_idx:
-        out_idx += slow_idx
-        out += slow_vals
+    if slow_idx:  # in the order of `segs`: the vectorised segments' samples cut where the others go
+        fast_idx, fast = (np.split(x[0], np.cumsum(ns)[:-1]) for x in (out_idx, out)) if ns else ([], [])
+        fast_idx, fast, slow = iter(fast_idx), iter(fast), dict(zip(slow_at, zip(slow_idx, slow_vals)))
+        pieces = [slow[i] if i in slow else (next(fast_idx), next(fast)) for i in range(len(segs))]
+        out_idx, out = [x for x, _ in pieces], [y for _, y in pieces]
     if not out_idx:
         return np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros(0), np.zeros(0)
     vals = np.concatenate(out)

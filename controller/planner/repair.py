@@ -127,6 +127,7 @@ def _windows(limits, piece, gap_spans, th, thd, thdd, bad, jump, holdable, ancho
     direct = [[], [], []]  # per joint: (a, b)
     choices = []  # per stretch, in order: (cols, (a, b), (ga, gb, radius), whether direct, None: scored at `batch`[i], i)
     batch = []  # the candidates to score: (transitions, guide), slice
+    to_sample = []  # (candidate, its first sample, joint, segment) of the transitions in `batch`
     coupled = (bad[:, 0] | bad[:, 2]) & (lock != 0)
     none = np.zeros(K, dtype=bool)
     units = [([0, 2], coupled)] + [([j], bad[:, j] & ~(coupled if j != 1 else none)) for j in range(3)]
@@ -150,15 +151,21 @@ def _windows(limits, piece, gap_spans, th, thd, thdd, bad, jump, holdable, ancho
             if trajs is not None and score is not None:
                 u0, u1 = min(a, ga), max(b, gb)
                 cand = th[u0:u1 + 1].copy()
-                for j, traj in zip(cols, trajs):
-                    idx_, sp_, _, _ = evaluate_segments([(a, b - a - 1, traj)], dt) if b - a > 1 else ((), (), 0, 0)
-                    cand[np.asarray(idx_, dtype=np.int64) - u0, j] = sp_
+                if b - a > 1:  # sampled below, all candidates' transitions at once
+                    for j, traj in zip(cols, trajs):
+                        to_sample.append((cand, u0, j, (a, b - a - 1, traj)))
                 with_guide = th[u0:u1 + 1].copy()
                 with_guide[ga - u0:gb - u0 + 1][:, cols] = smooth_run(th[:, cols], ga, gb, radius, lo, hi)
                 choices.append((cols, (a, b), (ga, gb, radius), None, len(batch)))
                 batch.append(((cand, with_guide), slice(u0, u1 + 1)))
             else:
                 choices.append((cols, (a, b), (ga, gb, radius), trajs is not None and b - a <= DIRECT_MAX_WINDOW, -1))
+    if to_sample:  # each candidate transition's samples a+1 .. b-1 into its candidate
+        idx, sp, _, _ = evaluate_segments([seg for *_, seg in to_sample], dt)
+        start = 0
+        for cand, u0, j, (_, n, _) in to_sample:
+            cand[idx[start:start + n] - u0, j] = sp[start:start + n]
+            start += n
     costs = score(batch) if batch else []
     for cols, transition, guided_by, use_direct, i in choices:
         if use_direct is None:  # the transitions where they cost no more than the guide

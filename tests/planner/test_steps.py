@@ -114,3 +114,29 @@ def test_joint_move_ends_exactly_and_keeps_every_limit(project_root, rig_name):
         assert usage.worst() <= 1.0 + 1e-6 and not usage.position_miss.any()
     still = joint_move(rig.limits, np.zeros(3), np.zeros(3), rig.rate_hz)
     assert still.t.shape == (2,) and still.duration == pytest.approx(1 / rig.rate_hz)
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 10 ** 6))
+def test_segments_are_sampled_as_ruckig_samples_them_in_their_order(seed):
+    """evaluate_segments: every sample of every segment as ruckig's own at_time gives it (the
+    vectorised cubic phases and, for profiles that start with a brake, ruckig itself), segment by
+    segment in the order given, whichever of the two ways each was sampled."""
+    from controller.planner.chain import SegmentPlanner, evaluate_segments
+
+    rng = np.random.default_rng(seed)
+    dt, vmax, amax, jmax = 0.005, 3.0, 30.0, 600.0
+    planner = SegmentPlanner(vmax, amax, jmax)
+    segs, k0 = [], 0
+    for _ in range(int(rng.integers(1, 7))):
+        n = int(rng.integers(1, 12))
+        # a start faster than the limit makes ruckig brake first (the path sampled with ruckig)
+        v0 = float(rng.choice([rng.uniform(-0.9, 0.9) * vmax, rng.choice([-1.0, 1.0]) * 1.3 * vmax]))
+        traj = planner.plan(0.0, v0, 0.0, float(rng.uniform(-0.2, 0.2)), 0.0, 0.0, n * dt)
+        segs.append((k0, n, traj))
+        k0 += int(rng.integers(0, 2 * n))  # (segments of other joints may overlap in samples)
+    idx, p, v, a = evaluate_segments(segs, dt)
+    want = [(k + i, traj.at_time(i * dt)) for k, n, traj in segs for i in range(1, n + 1)]
+    assert idx.tolist() == [k for k, _ in want]
+    got = np.stack((p, v, a), axis=1)
+    np.testing.assert_allclose(got, [[x[0] for x in s] for _, s in want], rtol=0, atol=1e-9)
