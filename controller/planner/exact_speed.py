@@ -29,7 +29,7 @@ from controller.planner.smoothing import COUPLE_MARGIN_DEG, RADII, lock_side
 from controller.planner.transitions import RATE_MARGIN
 from controller.rotation import angle_between, slerp
 
-__all__ = ["max_exact_speed", "ExactSpeed", "binding_speeds", "EXACT_TOLERANCE_DEG", "MIN_SPEED"]
+__all__ = ["max_exact_speed", "confirmed", "ExactSpeed", "binding_speeds", "EXACT_TOLERANCE_DEG", "MIN_SPEED"]
 
 EXACT_TOLERANCE_DEG = 0.05  # [deg] "followed exactly": every sample within this of the log
 SEARCH_FRACTION = 0.8  # the search counts a stretch as within tolerance at this fraction of it
@@ -40,6 +40,10 @@ VERIFY_STEPS = 8  # times the found speed may be backed off when a binding stret
 VERIFY_BACKOFF = 0.97
 PLANNABLE_STEP = 1.5  # factor by which the slowest speed tried rises while ruckig cannot plan it
 VERIFY_STRETCHES = 6  # the most binding stretches near the found speed are checked as played
+# The found speed is then confirmed by the whole plan of the log played at it, where that plan has
+# at most this many samples on the control grid (a log played far slower than its pace is long)
+CONFIRM_MAX_SAMPLES = 200_000
+CONFIRM_BACKOFFS = (0.97, 0.97, 0.97, 0.97, 0.9, 0.9, 0.8, 0.8)  # factors by which it backs off while it misses
 
 
 @dataclass
@@ -281,3 +285,26 @@ def max_exact_speed(planner, ref, th, thd, thdd, code, lock, projected, multi_tu
             break
         best *= VERIFY_BACKOFF
     return ExactSpeed(float(best) if best >= MIN_SPEED else 0.0, reason)
+
+
+def confirmed(found: ExactSpeed, played_error, played_samples) -> ExactSpeed:
+    """`found` (max_exact_speed's answer) confirmed as the log plays: played_error(speed) is the max
+    error [deg] outside gaps of the whole plan of the log played at that speed, and
+    played_samples(speed) the number of control samples of that plan. While the plan at the speed
+    misses the tolerance the speed backs off (CONFIRM_BACKOFFS): near where a limit starts to bind the
+    error may step up at once (a stretch smoothed or chained as soon as it breaks a limit by a
+    hair), so a search whose grid differs from the played one by round-off can land just past the
+    step. A plan longer than CONFIRM_MAX_SAMPLES is not run (the search's own check of its binding
+    stretches as played stands); a speed no back-off confirms is given with that said."""
+    speed = found.speed
+    for backoff in CONFIRM_BACKOFFS + (None,):
+        if speed < MIN_SPEED:
+            return ExactSpeed(0.0, f"{found.reason}; no slower speed down to {MIN_SPEED} is followed within "
+                                   f"{EXACT_TOLERANCE_DEG}° as played")
+        if played_samples(speed) > CONFIRM_MAX_SAMPLES:
+            return ExactSpeed(speed, found.reason if speed == found.speed else f"{found.reason}, backed off as played")
+        if played_error(speed) <= EXACT_TOLERANCE_DEG:
+            return ExactSpeed(speed, found.reason if speed == found.speed else f"{found.reason}, backed off as played")
+        if backoff is None:
+            return ExactSpeed(speed, f"{found.reason}; not confirmed as played")
+        speed *= backoff

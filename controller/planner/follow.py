@@ -33,7 +33,7 @@ import numpy as np
 
 from controller.planner.branches import MULTI_TURN_SPAN_RAD, choose_states
 from controller.planner.departures import announce_departures
-from controller.planner.exact_speed import max_exact_speed
+from controller.planner.exact_speed import EXACT_TOLERANCE_DEG, confirmed, max_exact_speed
 from controller.planner.feasibility import CODE_NAMES, POSITION, inner_limits, piece_codes
 from controller.planner.joint_trajectory import JointTrajectory, measure
 from controller.planner.projection import Runs, project_into_limits
@@ -202,6 +202,21 @@ def _speed_on_branch(planner, ref, start_theta, multi_turn, cap, plan_error_deg,
                            plan_errors_deg)
 
 
+def _confirmed_speed(planner, times, quats, start_theta, search):
+    """The search's max exact speed (`search()`), confirmed by follow() of the log played at it
+    (exact_speed.confirmed): the plan `replay --speed auto` plays."""
+    span, rate = float(times[-1] - times[0]), planner.rate_hz
+
+    def played_error(speed):
+        traj, rep = follow(planner, (times - times[0]) / speed, quats, start_theta)
+        t_log = traj.t - rep.time_added_s
+        keep = t_log >= -1e-9
+        for t0, t1, _ in rep.gaps_bridged:  # gaps aside (their samples' own times are kept)
+            keep &= ~((t_log > t0 + 1e-9) & (t_log < t1 - 1e-9))
+        return float(rep.orientation_error_deg[keep].max()) if keep.any() else 0.0
+    return confirmed(search(), played_error, lambda speed: span / speed * rate)
+
+
 class FollowReport(PlanReport):
     """The PlanReport of follow(), whose max_exact_speed (and the note saying what bounds it, in
     its place among the notes) is computed by `exact_speed` (a callable returning an
@@ -323,6 +338,8 @@ def follow(planner, times, quats, start_theta=None, max_speed: float = 1.0):
     else:
         speed = partial(max_exact_speed, planner, ref, th, thd, thdd, code, lock, projected, multi_turn, max_speed,
                         plan_err, err_log.copy())
+    if max_speed != 1.0 or plan_err > EXACT_TOLERANCE_DEG or ref.gaps:  # (else the plan itself says speed 1 is exact)
+        speed = partial(_confirmed_speed, planner, times, quats, start_theta, speed)
     speed_note_at = len(notes)
     # where the log is out of reach the cause is the stop the projection holds a joint at
     at_stop = projected[:, None] & ((th <= limits.low + STOP_TOL_RAD) | (th >= limits.high - STOP_TOL_RAD))

@@ -3,7 +3,7 @@ largest playback speed (<= 1) at which the whole log is followed within 0.05 deg
 plan is within 0.05 deg, at 1.2 times it is not (where limits bind)."""
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from controller.logs import read_attitude_log
@@ -37,6 +37,9 @@ def _swing(amplitude_deg, freq_hz, rate_hz, seed, duration=6.0):
 @settings(max_examples=10, deadline=None)
 @given(rig_name=st.sampled_from(["attitude_rig", "camera_gimbal"]), amplitude=st.floats(2.0, 40.0),
        freq=st.floats(0.8, 6.0), rate=st.sampled_from([200.0, 400.0]), seed=st.integers(0, 1000))
+# a swing whose pitch breaks the jerk limit by a hair at the found speed: the error steps from 0 to
+# degrees there, and the search's grid landed just past the step (3.3 deg as played)
+@example(rig_name="attitude_rig", amplitude=4.0, freq=6.0, rate=400.0, seed=1)
 def test_at_the_reported_speed_within_the_tolerance_and_not_at_1_2_times_it(rigs, rig_name, amplitude, freq, rate, seed):
     rig, planner = rigs[rig_name]
     t, q = _swing(amplitude, freq, rate, seed)
@@ -112,3 +115,21 @@ def test_a_log_with_capture_gaps_has_a_max_exact_speed_gaps_aside(rigs, seed):
     # it no longer does
     if 1.5 * speed <= 1.0:
         assert _max_error(rig, planner, log.t, log.q, 1.5 * speed)[0] > TOL_DEG
+
+
+def test_a_found_speed_backs_off_until_the_log_as_played_is_within_the_tolerance():
+    """exact_speed.confirmed: a speed just past a step of the error as played backs off until the
+    plan at it is within the tolerance; a plan too long to run keeps the search's speed; one no
+    back-off confirms says so, and none at all gives 0."""
+    from controller.planner.exact_speed import CONFIRM_MAX_SAMPLES, ExactSpeed, confirmed
+
+    def step_at(threshold):  # the error of the log as played: 0 up to the threshold, 3 deg past it
+        return lambda speed: 0.0 if speed <= threshold else 3.0
+
+    few = lambda speed: 1000.0 / speed  # noqa: E731
+    got = confirmed(ExactSpeed(0.5, "joint 'pitch'"), step_at(0.48), few)
+    assert 0.97 * 0.48 < got.speed <= 0.48 and "backed off as played" in got.reason
+    assert confirmed(ExactSpeed(0.5, "r"), step_at(0.6), few) == ExactSpeed(0.5, "r")
+    assert confirmed(ExactSpeed(0.5, "r"), step_at(0.1), lambda s: CONFIRM_MAX_SAMPLES + 1.0).speed == 0.5
+    assert "not confirmed" in confirmed(ExactSpeed(0.5, "r"), step_at(0.05), few).reason
+    assert confirmed(ExactSpeed(0.011, "r"), step_at(0.0), few).speed == 0.0
