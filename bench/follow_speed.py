@@ -66,12 +66,9 @@ def main() -> int:
             log = read_attitude_log(path).yaw_origin("first")
             cases.append((path.name, log.t, log.q))
     if not args.no_generated:
-        # one BLAS thread here too: a generator's large products on two left OpenBLAS's second
-        # thread spinning into the first timed plan, which then counted twice its CPU time
-        with one_blas_thread():
-            for kind in GENERATED:
-                g = sensor_log(kind, 0, args.duration, rate_hz=500.0)
-                cases.append((f"generated {g.name} 500 Hz", g.t, g.q))
+        for kind in GENERATED:
+            g = sensor_log(kind, 0, args.duration, rate_hz=500.0)
+            cases.append((f"generated {g.name} 500 Hz", g.t, g.q))
     worst = (np.inf, "")
     for rig_name in RIGS:
         rig = load_rig(ROOT / "config" / f"{rig_name}.toml")
@@ -102,4 +99,8 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    # one BLAS thread for the whole run: reading a log, generating one or the baseline's products on
+    # two threads left OpenBLAS's second thread spinning into the next timed plan, which then
+    # counted up to twice its CPU time
+    with one_blas_thread():
+        raise SystemExit(main())
