@@ -11,7 +11,8 @@ nothing before or after it is ever shifted).
 3. Where the chosen solution leaves a stop, an attitude inside the limits
    (projection.project_into_limits): the nearest one, found exactly, but chosen along each run of
    such samples as a whole, so where the nearest one jumps far in the joints a slightly worse one
-   is kept to while that costs less error than the joints' swing.
+   is kept to while that costs less error than the joints' swing; where it still jumps far, a
+   joint that can turn a whole turn swings the way round that passes nearer the log.
 4. Joint rates from the Jacobian (defined through the lock, reference.reference_rates).
 5. Feasibility of every sample and joint (feasibility.feasibility_codes). Where the reference is
    feasible it is the output, bit for bit. Each infeasible stretch gets a zero-phase guide
@@ -48,6 +49,16 @@ from controller.trajectory import validate_timed_quats
 __all__ = ["follow", "joint_reference", "joints_on_grid", "attitude_score", "chord_angle", "reaches_lock", "FollowReport"]
 
 STOP_TOL_RAD = 1e-6  # a projected joint this close to a limit is held at that stop
+TWO_PI = 2.0 * np.pi
+# Where a projected path jumps far (_fewer_turns): jumps of a turning joint beyond this are weighed
+# both ways round, each stretch between them takes at most MAX_TURNS whole turns either way, and
+# each swing is priced over at most MAX_SWING_SAMPLES samples; a lead-in is priced as branches does
+FAR_JUMP_RAD = 0.5 * np.pi
+MAX_TURNS = 2
+MAX_SWING_SAMPLES = 2000
+WHOLE_TURN_STEP_RAD = 1.5 * np.pi  # a step of the projected path this long turns a whole turn
+LEAD_IN_WEIGHT = 0.1  # the lead-in adds time, not error: its duration counts this much
+MOVE_ERROR_RAD2 = np.pi ** 2 / 3  # [rad^2] the mean squared error while it moves
 
 
 def joint_reference(planner, times, quats, start_theta=None, through_lock: bool = True):
@@ -76,9 +87,23 @@ def joints_on_grid(planner, ref, start_theta=None, through_lock: bool = True):
     outside = ref.valid & ~limits.contains(th)
     if outside.any():
         rows = np.flatnonzero(outside)
-        th[outside] = project_into_limits(gimbal, ref.q[outside], th[outside], limits,
-                                          ref.fam[rows, 1 - branch[rows]] + offset[rows],
-                                          _projected_runs(ref, outside, th, limits, dt))
+        own, other = th[outside], ref.fam[rows, 1 - branch[rows]] + offset[rows]
+        along = _projected_runs(ref, outside, th, limits, dt)
+        th[outside] = project_into_limits(gimbal, ref.q[outside], own, limits, other, along)
+        unwinds = [{k for k, _, dk in changes if dk[j]} for j in range(3)]
+        turns = _fewer_turns(gimbal, ref.q, th, outside, ref.piece, limits, dt, unwinds, start_theta)
+        if turns.any():  # projected again with those turns (nearest attitudes held at a stop move too)
+            again = th.copy()
+            again[outside] = project_into_limits(gimbal, ref.q[outside], own + turns[rows], limits,
+                                                 other + turns[rows], along)
+            # kept per run where no step of it turns a whole turn (the pass may move a jump off the
+            # sample its stretch's turns were chosen at, leaving a turn there instead)
+            for a, b in runs(outside):
+                if turns[a:b].any():
+                    s0 = a - 1 if a > 0 and ref.piece[a - 1] == ref.piece[a] else a  # with its entry and exit
+                    s1 = b + 1 if b < K and ref.piece[b] == ref.piece[b - 1] else b
+                    if not np.abs(np.diff(again[s0:s1], axis=0)).max(initial=0.0) >= WHOLE_TURN_STEP_RAD:
+                        th[a:b] = again[a:b]
     thd, thdd = reference_rates(gimbal, th, ref.omega, ref.omega_dot, ref.piece)
     if outside.any():  # the projected path's rates: its own central differences
         for p in np.unique(ref.piece[outside]):
@@ -94,6 +119,78 @@ def joints_on_grid(planner, ref, start_theta=None, through_lock: bool = True):
         u = (np.arange(gap.before + 1, gap.after) - gap.before) / (gap.after - gap.before)
         th[gap.before + 1:gap.after] = th[gap.before] + u[:, None] * (th[gap.after] - th[gap.before])
     return th, thd, thdd, outside, changes
+
+
+def _fewer_turns(gimbal, q, th, outside, piece, limits, dt, unwinds, start_theta=None):
+    """Whole turns (K, 3) rad to add to the references of the projected samples `outside` (K,) of
+    th (K, 3) (targets q (K, 4)) so that where the projected path jumps far, a joint that can turn a
+    whole turn swings the way round that passes nearer the log. The turns of step 2 follow the log's
+    own attitude, which, out of reach, turns on continuously where its nearest reachable attitude
+    jumps (a camera whose roll is past its stop: pan and tilt half a turn round at once), and which
+    way the pan goes decides whether the swing passes near the log or turns it upside down. Per run
+    of projected samples and joint, the stretches between its jumps of more than a quarter turn each
+    take the whole turns (inside the limits) whose swings cost the least error (_swing_cost), the
+    ends entered from or left to unprojected samples of the same piece held to them, and the jumps
+    at the unwinds step 2 announced (`unwinds` per joint: the samples where its turns change) kept;
+    a stretch that starts the log also pays for its lead-in from start_theta (a tenth: it adds
+    time, not error)."""
+    turning = limits.high - limits.low >= TWO_PI
+    out = np.zeros(th.shape)
+    K = th.shape[0]
+    for a, b in runs(outside) if turning.any() else []:
+        for j in np.flatnonzero(turning):
+            x = th[a:b, j]
+            edges = (np.flatnonzero(np.abs(np.diff(x)) > FAR_JUMP_RAD) + a + 1).tolist()
+            enter = a > 0 and piece[a - 1] == piece[a]
+            leave = b < K and piece[b] == piece[b - 1]
+            far_end = any(ok and abs(th[s_, j] - th[s_ - 1, j]) > FAR_JUMP_RAD for s_, ok in ((a, enter), (b, leave)))
+            if not edges and not far_end:
+                continue
+            bounds = list(zip([a] + edges, edges + [b]))
+            # each stretch's whole turns that keep it inside the limits (a few each way at most)
+            ks = [np.arange(max(np.ceil((limits.low[j] - th[s_:e, j].min()) / TWO_PI - 1e-9), -MAX_TURNS),
+                            min(np.floor((limits.high[j] - th[s_:e, j].max()) / TWO_PI + 1e-9), MAX_TURNS) + 1)
+                  for s_, e in bounds]
+            swing = partial(_swing_cost, gimbal, q, th, j, limits.velocity, dt)
+            cost = 1e-9 * np.abs(ks[0])  # (ties: no turn)
+            if enter:
+                cost = cost + np.array([swing(a, k) for k in ks[0]])
+            elif a == 0 and start_theta is not None:
+                lead = np.abs(x[0] + TWO_PI * ks[0] - float(start_theta[j])) / limits.velocity[j]
+                cost = cost + LEAD_IN_WEIGHT * MOVE_ERROR_RAD2 * lead
+            back = []
+            for i in range(1, len(bounds)):
+                if bounds[i][0] in unwinds[j]:  # the same turns either side: the unwind as announced
+                    jump = np.where(ks[i - 1][:, None] == ks[i][None, :], 0.0, np.inf)
+                else:
+                    jump = np.array([[swing(bounds[i][0], k1 - k0) for k1 in ks[i]] for k0 in ks[i - 1]])
+                tot = cost[:, None] + jump + 1e-9 * np.abs(ks[i])[None, :]
+                back.append(np.argmin(tot, axis=0))
+                cost = tot[back[-1], np.arange(ks[i].size)]
+            if leave:
+                cost = cost + np.array([swing(b, -k) for k in ks[-1]])
+            pick = [int(np.argmin(cost))]
+            for arg in reversed(back):
+                pick.append(int(arg[pick[-1]]))
+            for (s_, e), k, i in zip(bounds, ks, reversed(pick)):
+                out[s_:e, j] = TWO_PI * k[i]
+    return out
+
+
+def _swing_cost(gimbal, q, th, j, velocity, dt, s, turns):
+    """The error [rad^2 s] of the swing across the jump of th (K, 3) from sample s - 1 to s with
+    `turns` whole turns added to joint j after it: every joint's straight (smoothstep) move between
+    the two, as long as the slowest one takes at its velocity limit, centred on the jump (inside the
+    grid), against the targets q (K, 4) of its samples."""
+    d = th[s] - th[s - 1]
+    d[j] += TWO_PI * turns
+    n = int(np.clip(np.ceil(np.max(np.abs(d) / velocity) / dt), 1, MAX_SWING_SAMPLES))
+    first = int(np.clip(s - n // 2, 0, max(th.shape[0] - n, 0)))
+    rows = np.arange(first, min(first + n, th.shape[0]))
+    u = (rows - first + 1.0) / (n + 1.0)
+    u = u * u * (3.0 - 2.0 * u)
+    theta = th[s - 1] + u[:, None] * d
+    return float(np.sum(chord_angle(gimbal.forward(theta), q[rows]) ** 2) * dt)
 
 
 def _projected_runs(ref, outside, th, limits, dt) -> Runs:
