@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import partial
 
 import numpy as np
 
@@ -112,7 +113,9 @@ def _windows(limits, piece, gap_spans, th, thd, thdd, bad, jump, holdable, ancho
     joints share their stretches and kernels. `score(batch)`, to choose between repairs: for each
     item (candidates, slice) of the list `batch`, the attitude error over that slice of the grid
     (a sum of squares) of each candidate joints theta (m, 3) of the tuple `candidates` (batch_costs);
-    the stretches are scored all at once (each one's choice depends only on its own candidates)."""
+    the stretches are scored all at once (each one's choice depends only on its own candidates).
+    Returns the per-joint list with a stretch whose transition would cross the window of a jump of
+    two or more joints guided instead (_assemble), and where that guards any, the list without it."""
     K = th.shape[0]
     pl = planning_limits(limits)
     vmax = limits.velocity
@@ -123,11 +126,11 @@ def _windows(limits, piece, gap_spans, th, thd, thdd, bad, jump, holdable, ancho
     for p in np.unique(piece[idx]):
         sel = idx[piece[idx] == p]
         bounds[int(p)] = (int(sel[0]), int(sel[-1]))
-    guided = [[], [], []]  # per joint: (a, b, radius)
     direct = [[], [], []]  # per joint: (a, b)
     choices = []  # per stretch, in order: (cols, (a, b), (ga, gb, radius), whether direct, None: scored at `batch`[i], i)
     batch = []  # the candidates to score: (transitions, guide), slice
     to_sample = []  # (candidate, its first sample, joint, segment) of the transitions in `batch`
+    swings = [[], [], []]  # per joint: the windows of its jumps where another joint jumps too
     coupled = (bad[:, 0] | bad[:, 2]) & (lock != 0)
     none = np.zeros(K, dtype=bool)
     units = [([0, 2], coupled)] + [([j], bad[:, j] & ~(coupled if j != 1 else none)) for j in range(3)]
@@ -143,8 +146,11 @@ def _windows(limits, piece, gap_spans, th, thd, thdd, bad, jump, holdable, ancho
             a, b, trajs = _direct(limits, pl, th, thd, thdd, s, e, cols, lo, hi, holdable, dt,
                                   JUMP_REACH if is_jump else DIRECT_REACH)
             if is_jump:
+                together = bool((jump[s:e].sum(axis=1) >= 2).any())
                 for j in cols:
                     direct[j].append((a, b))
+                    if together:
+                        swings[j].append((a, b))
                 continue
             ga, gb, radius = choose_guide(th[:, cols], s, e - 1, lo, hi, dt, vmax[cols], amax[cols], jmax[cols])
             ga, gb = next_anchor(ok_all, ga, -1, lo, hi), next_anchor(ok_all, gb, +1, lo, hi)
@@ -167,11 +173,30 @@ def _windows(limits, piece, gap_spans, th, thd, thdd, bad, jump, holdable, ancho
             cand[idx[start:start + n] - u0, j] = sp[start:start + n]
             start += n
     costs = score(batch) if batch else []
+    decided = []  # per stretch: (cols, transition, guide, use_direct, whether a jump's window guards it)
     for cols, transition, guided_by, use_direct, i in choices:
         if use_direct is None:  # the transitions where they cost no more than the guide
             use_direct = costs[i][0] <= costs[i][1]
+        a, b = transition
+        decided.append((cols, transition, guided_by, use_direct,
+                        use_direct and any(a <= sb and sa <= b for j in cols for sa, sb in swings[j])))
+    assemble = partial(_assemble, th, piece, bounds, gap_spans, holdable, direct, decided)
+    guarded = score is not None and any(x[4] for x in decided)  # (without a score there is no choosing)
+    return [assemble(True)] + ([assemble(False)] if guarded else [])
+
+
+def _assemble(th, piece, bounds, gap_spans, holdable, direct, decided, guard):
+    """_windows' per-joint list from the jumps' transitions `direct` (per joint) and the stretches
+    `decided`, each crossed by its transition or followed along its guide; with `guard`, not by
+    its transition across the window of a jump of two or more joints at once (a branch switch),
+    where the two transitions would both give way to the chain following the reference, which
+    swings the joints one after the other, as late as their limits make them (see
+    repair_reference)."""
+    direct = [list(d) for d in direct]
+    guided = [[], [], []]
+    for cols, transition, guided_by, use_direct, guarded in decided:
         for j in cols:
-            if use_direct:
+            if use_direct and not (guard and guarded):
                 direct[j].append(transition)
             else:
                 guided[j].append(guided_by)
@@ -223,19 +248,52 @@ def repair_reference(limits: Limits, piece, gap_spans, th, thd, thdd, bad, jump,
     `anchorable` (K, 3): feasible ones, where a chain may end; `lock`
     (K,) as smoothing.lock_side; `multi_turn` (3,) bool: joints that may slip whole turns;
     `start_state` (p, v, a) (3,) each: the state at sample 0 where sample 0 is bad; `score` as in
-    _windows."""
+    _windows. Where _windows' guard turned a stretch to its guide (for the sake of a jump of two or
+    more joints crossed by one transition each) the repair is made without the guard too, and each
+    stretch keeps the one that misses the log less: on generated camera logs the guard halves the
+    error of some branch switches and adds a tenth to others'."""
     out_p, out_v, out_a = th.copy(), thd.copy(), thdd.copy()
-    K = th.shape[0]
-    replaced = np.zeros((K, 3), dtype=bool)
-    slips, late = [], []
-    for j, (windows, guide) in enumerate(_windows(limits, piece, gap_spans, th, thd, thdd, bad, jump, holdable, anchorable, lock, dt, score)):
+    replaced = np.zeros(th.shape, dtype=bool)
+    variants = _windows(limits, piece, gap_spans, th, thd, thdd, bad, jump, holdable, anchorable, lock, dt, score)
+    reps = [Repaired(out_p.copy(), out_v.copy(), out_a.copy(), replaced.copy(), [], []) for _ in variants]
+    for j in range(3):
         st = None if start_state is None or not bad[0, j] else tuple(float(x[j]) for x in start_state)
-        res = chain_joint(limits, j, th[:, j], thd[:, j], thdd[:, j], guide, anchorable[:, j], windows, dt,
-                          bool(multi_turn[j]), st)
-        out_p[:, j], out_v[:, j], out_a[:, j], replaced[:, j] = res.p, res.v, res.a, res.replaced
-        slips += [(k, j, n) for k, n in res.slips]
-        late += [(a, b, c, j) for a, b, c in res.late]
-    return Repaired(out_p, out_v, out_a, replaced, slips, late)
+        res = None
+        for n, (rep, per_joint) in enumerate(zip(reps, variants)):
+            windows, guide = per_joint[j]
+            if n == 0 or windows != variants[0][j][0] or not np.array_equal(guide, variants[0][j][1]):
+                res = chain_joint(limits, j, th[:, j], thd[:, j], thdd[:, j], guide, anchorable[:, j], windows, dt,
+                                  bool(multi_turn[j]), st)  # (a joint the guard leaves as it is: chained once)
+            rep.p[:, j], rep.v[:, j], rep.a[:, j], rep.replaced[:, j] = res.p, res.v, res.a, res.replaced
+            rep.slips += [(k, j, n_) for k, n_ in res.slips]
+            rep.late += [(a, b, c, j) for a, b, c in res.late]
+    if len(reps) > 1:  # the guard is not always the better: made both ways, kept where it is
+        return _better_per_stretch(reps[0], reps[1], score)
+    return reps[0]
+
+
+def _better_per_stretch(one: Repaired, other: Repaired, score) -> Repaired:
+    """Two repairs of the same reference, spliced: in each stretch where either replaces the
+    reference (both are the reference, state for state, on either side of it) the one whose attitude
+    error is the smaller (`score` as in _windows), ties to `one`."""
+    differ = [(a, b) for a, b in runs((one.replaced | other.replaced).any(axis=1))
+              if not np.array_equal(one.p[a:b], other.p[a:b])]
+    if not differ:
+        return one
+    costs = score([((one.p[a:b], other.p[a:b]), slice(a, b)) for a, b in differ])
+    out = Repaired(one.p.copy(), one.v.copy(), one.a.copy(), one.replaced.copy(), [], [])
+    taken = np.zeros(one.p.shape[0], dtype=bool)
+    for (a, b), (c_one, c_other) in zip(differ, costs):
+        if c_other < c_one:
+            taken[a:b] = True
+            for x in ("p", "v", "a", "replaced"):
+                getattr(out, x)[a:b] = getattr(other, x)[a:b]
+    out.slips = [x for x in one.slips if not taken[x[0]]] + [x for x in other.slips if taken[x[0]]]
+
+    def inside(late):  # a late window's first sample after its start (an exact state both share)
+        return taken[min(late[0] + 1, taken.shape[0] - 1)]
+    out.late = [x for x in one.late if not inside(x)] + [x for x in other.late if inside(x)]
+    return out
 
 
 def _anchors(limits: Limits, code, sp, sv, sa, valid):
