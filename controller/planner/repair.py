@@ -115,7 +115,8 @@ def _windows(limits, piece, gap_spans, th, thd, thdd, bad, jump, holdable, ancho
     (a sum of squares) of each candidate joints theta (m, 3) of the tuple `candidates` (batch_costs);
     the stretches are scored all at once (each one's choice depends only on its own candidates).
     Returns the per-joint list with a stretch whose transition would cross the window of a jump of
-    two or more joints guided instead (_assemble), and where that guards any, the list without it."""
+    two or more joints guided instead (_assemble), and where that guards any, the list without it;
+    without a score, the list without it alone."""
     K = th.shape[0]
     pl = planning_limits(limits)
     vmax = limits.velocity
@@ -181,8 +182,9 @@ def _windows(limits, piece, gap_spans, th, thd, thdd, bad, jump, holdable, ancho
         decided.append((cols, transition, guided_by, use_direct,
                         use_direct and any(a <= sb and sa <= b for j in cols for sa, sb in swings[j])))
     assemble = partial(_assemble, th, piece, bounds, gap_spans, holdable, direct, decided)
-    guarded = score is not None and any(x[4] for x in decided)  # (without a score there is no choosing)
-    return [assemble(True)] + ([assemble(False)] if guarded else [])
+    if score is None:  # nothing to choose between the two with: the stretches as decided
+        return [assemble(False)]
+    return [assemble(True)] + ([assemble(False)] if any(x[4] for x in decided) else [])
 
 
 def _assemble(th, piece, bounds, gap_spans, holdable, direct, decided, guard):
