@@ -277,7 +277,15 @@ def repair_reference(limits: Limits, piece, gap_spans, th, thd, thdd, bad, jump,
 def _better_per_stretch(one: Repaired, other: Repaired, score) -> Repaired:
     """Two repairs of the same reference, spliced: in each stretch where either replaces the
     reference (both are the reference, state for state, on either side of it) the one whose attitude
-    error is the smaller (`score` as in _windows), ties to `one`."""
+    error is the smaller (`score` as in _windows), ties to `one`. Where the two slip whole turns
+    differently (a slip shifts all that follows of a multi-turn joint, replaced or not) the one
+    whose error is the smaller from their first difference to the end is kept whole."""
+    if one.slips != other.slips:
+        d = np.flatnonzero((one.p != other.p).any(axis=1))
+        if not d.size:
+            return one
+        c_one, c_other = score([((one.p[d[0]:], other.p[d[0]:]), slice(int(d[0]), one.p.shape[0]))])[0]
+        return other if c_other < c_one else one
     differ = [(a, b) for a, b in runs((one.replaced | other.replaced).any(axis=1))
               if not np.array_equal(one.p[a:b], other.p[a:b])]
     if not differ:
