@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["choose_states", "BLOCK_S", "MULTI_TURN_SPAN_RAD"]
+__all__ = ["choose_states", "BLOCK_S", "MULTI_TURN_SPAN_RAD", "LEAD_IN_WEIGHT", "MOVE_ERROR_RAD2"]
 
 BLOCK_S = 0.1  # [s] DP block length
 TWO_PI = 2.0 * np.pi

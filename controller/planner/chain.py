@@ -165,9 +165,10 @@ def evaluate_segments(segs, dt):
         out.append(np.stack((p0 + d * (v0 + d * (0.5 * a0 + d * jk / 6.0)), v0 + d * (a0 + 0.5 * d * jk), a0 + d * jk),
                             axis=1))
     if slow_idx:  # in the order of `segs`: the vectorised segments' samples cut where the others go
-        fast_idx, fast = (np.split(x[0], np.cumsum(ns)[:-1]) for x in (out_idx, out)) if ns else ([], [])
-        fast_idx, fast, slow = iter(fast_idx), iter(fast), dict(zip(slow_at, zip(slow_idx, slow_vals)))
-        pieces = [slow[i] if i in slow else (next(fast_idx), next(fast)) for i in range(len(segs))]
+        cuts = np.cumsum(ns)[:-1]
+        fast = zip(np.split(out_idx[0], cuts), np.split(out[0], cuts)) if ns else iter(())
+        slow = dict(zip(slow_at, zip(slow_idx, slow_vals)))
+        pieces = [slow[i] if i in slow else next(fast) for i in range(len(segs))]
         out_idx, out = [x for x, _ in pieces], [y for _, y in pieces]
     if not out_idx:
         return np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros(0), np.zeros(0)

@@ -301,9 +301,7 @@ def confirmed(found: ExactSpeed, played_error, played_samples) -> ExactSpeed:
         if speed < MIN_SPEED:
             return ExactSpeed(0.0, f"{found.reason}; no slower speed down to {MIN_SPEED} is followed within "
                                    f"{EXACT_TOLERANCE_DEG}° as played")
-        if played_samples(speed) > CONFIRM_MAX_SAMPLES:
-            return ExactSpeed(speed, found.reason if speed == found.speed else f"{found.reason}, backed off as played")
-        if played_error(speed) <= EXACT_TOLERANCE_DEG:
+        if played_samples(speed) > CONFIRM_MAX_SAMPLES or played_error(speed) <= EXACT_TOLERANCE_DEG:
             return ExactSpeed(speed, found.reason if speed == found.speed else f"{found.reason}, backed off as played")
         if backoff is None:
             return ExactSpeed(speed, f"{found.reason}; not confirmed as played")

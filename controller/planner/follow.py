@@ -32,7 +32,7 @@ from functools import partial
 
 import numpy as np
 
-from controller.planner.branches import MULTI_TURN_SPAN_RAD, choose_states
+from controller.planner.branches import LEAD_IN_WEIGHT, MOVE_ERROR_RAD2, MULTI_TURN_SPAN_RAD, choose_states
 from controller.planner.departures import announce_departures
 from controller.planner.exact_speed import EXACT_TOLERANCE_DEG, confirmed, max_exact_speed
 from controller.planner.feasibility import CODE_NAMES, POSITION, inner_limits, piece_codes
@@ -52,13 +52,11 @@ STOP_TOL_RAD = 1e-6  # a projected joint this close to a limit is held at that s
 TWO_PI = 2.0 * np.pi
 # Where a projected path jumps far (_fewer_turns): jumps of a turning joint beyond this are weighed
 # both ways round, each stretch between them takes at most MAX_TURNS whole turns either way, and
-# each swing is priced over at most MAX_SWING_SAMPLES samples; a lead-in is priced as branches does
+# each swing is priced over at most MAX_SWING_SAMPLES samples; a lead-in is priced as branches prices it
 FAR_JUMP_RAD = 0.5 * np.pi
 MAX_TURNS = 2
 MAX_SWING_SAMPLES = 2000
 WHOLE_TURN_STEP_RAD = 1.5 * np.pi  # a step of the projected path this long turns a whole turn
-LEAD_IN_WEIGHT = 0.1  # the lead-in adds time, not error: its duration counts this much
-MOVE_ERROR_RAD2 = np.pi ** 2 / 3  # [rad^2] the mean squared error while it moves
 
 
 def joint_reference(planner, times, quats, start_theta=None, through_lock: bool = True):

@@ -298,7 +298,7 @@ def _better_per_stretch(one: Repaired, other: Repaired, score) -> Repaired:
             taken[a:b] = True
             for x in ("p", "v", "a", "replaced"):
                 getattr(out, x)[a:b] = getattr(other, x)[a:b]
-    out.slips = [x for x in one.slips if not taken[x[0]]] + [x for x in other.slips if taken[x[0]]]
+    out.slips = list(one.slips)  # (the same as other's: checked above)
 
     def inside(late):  # a late window's first sample after its start (an exact state both share)
         return taken[min(late[0] + 1, taken.shape[0] - 1)]
