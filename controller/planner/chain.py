@@ -128,52 +128,46 @@ class SegmentPlanner:
 
 def evaluate_segments(segs, dt):
     """Sample the ruckig segments `segs` [(first sample k0, count n, trajectory)] at k0 + 1 .. k0 + n
-    (times dt, 2 dt, ... after each segment's start): (sample indices (M,), p, v, a (M,)). Piecewise
-    cubic from each profile's phases, vectorised; a profile with a brake or acceleration pre-phase
-    is sampled with ruckig itself. The samples come segment by segment, in the order of `segs`."""
-    slow_idx, slow_vals, slow_at = [], [], []
+    (times dt, 2 dt, ... after each segment's start): (sample indices (M,), p, v, a (M,)), segment
+    by segment in the order of `segs`. Piecewise cubic from each profile's phases, all segments in
+    one vectorised pass: a brake and an acceleration pre-phase (two phases each, of zero length
+    where the profile has none) before the seven jerk phases, then (past the end) the end state at
+    constant acceleration, the order in which ruckig's own at_time integrates them."""
+    if not segs:
+        return np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros(0), np.zeros(0)
+    none = [0.0, 0.0, 0.0, 0.0]
     k0s, ns, durs, P, V, A, Jk = [], [], [], [], [], [], []
-    for i, (k0, n, traj) in enumerate(segs):
+    for k0, n, traj in segs:
         prof = traj.profiles[0][0]
-        if prof.brake.duration > 0.0 or prof.accel.duration > 0.0:
-            local = np.arange(1, n + 1) * dt
-            slow_idx.append(k0 + np.arange(1, n + 1))
-            slow_vals.append(np.array([[x[0] for x in traj.at_time(float(t))] for t in local]).reshape(n, 3))
-            slow_at.append(i)
-            continue
-        # seven jerk phases, then (past the end) the end state at constant acceleration, as ruckig does
         k0s.append(k0)
         ns.append(n)
-        durs.append(prof.t)
-        P.append(prof.p)
-        V.append(prof.v)
-        A.append(prof.a)
-        Jk.append(list(prof.j) + [0.0])
-    out_idx, out = [], []
-    if ns:  # all segments at once: segment of each sample, its time in the segment, its phase
-        counts = np.array(ns, dtype=np.int64)
-        S = np.concatenate((np.zeros((counts.size, 1)), np.cumsum(np.array(durs), axis=1)), axis=1)
-        P, V, A, Jk = (np.array(x) for x in (P, V, A, Jk))
-        seg = np.repeat(np.arange(counts.size), counts)
-        first = np.cumsum(counts) - counts
-        step = np.arange(seg.size) - first[seg] + 1  # 1 .. n within each segment
-        tt = step * dt
-        ph = np.clip((tt[:, None] >= S[seg]).sum(axis=1) - 1, 0, 7)
-        d = tt - S[seg, ph]
-        jk, a0, v0, p0 = Jk[seg, ph], A[seg, ph], V[seg, ph], P[seg, ph]
-        out_idx.append(np.array(k0s, dtype=np.int64)[seg] + step)
-        out.append(np.stack((p0 + d * (v0 + d * (0.5 * a0 + d * jk / 6.0)), v0 + d * (a0 + 0.5 * d * jk), a0 + d * jk),
-                            axis=1))
-    if slow_idx:  # in the order of `segs`: the vectorised segments' samples cut where the others go
-        cuts = np.cumsum(ns)[:-1]
-        fast = zip(np.split(out_idx[0], cuts), np.split(out[0], cuts)) if ns else iter(())
-        slow = dict(zip(slow_at, zip(slow_idx, slow_vals)))
-        pieces = [slow[i] if i in slow else next(fast) for i in range(len(segs))]
-        out_idx, out = [x for x, _ in pieces], [y for _, y in pieces]
-    if not out_idx:
-        return np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros(0), np.zeros(0)
-    vals = np.concatenate(out)
-    return np.concatenate(out_idx), vals[:, 0], vals[:, 1], vals[:, 2]
+        if prof.brake.duration > 0.0 or prof.accel.duration > 0.0:
+            pre = (prof.brake, prof.accel)
+            durs.append([t for b in pre for t in b.t] + prof.t)
+            P.append([x for b in pre for x in b.p] + prof.p)
+            V.append([x for b in pre for x in b.v] + prof.v)
+            A.append([x for b in pre for x in b.a] + prof.a)
+            Jk.append([x for b in pre for x in b.j] + prof.j + [0.0])
+        else:
+            durs.append(none + prof.t)
+            P.append(none + prof.p)
+            V.append(none + prof.v)
+            A.append(none + prof.a)
+            Jk.append(none + prof.j + [0.0])
+    counts = np.array(ns, dtype=np.int64)
+    S = np.concatenate((np.zeros((counts.size, 1)), np.cumsum(np.array(durs), axis=1)), axis=1)
+    P, V, A, Jk = (np.array(x) for x in (P, V, A, Jk))
+    seg = np.repeat(np.arange(counts.size), counts)
+    first = np.cumsum(counts) - counts
+    step = np.arange(seg.size) - first[seg] + 1  # 1 .. n within each segment
+    tt = step * dt
+    # the phase of each sample: the last that starts at or before it (phases of zero length skipped)
+    ph = np.clip((tt[:, None] >= S[seg]).sum(axis=1) - 1, 0, S.shape[1] - 1)
+    d = tt - S[seg, ph]
+    jk, a0, v0, p0 = Jk[seg, ph], A[seg, ph], V[seg, ph], P[seg, ph]
+    idx = np.array(k0s, dtype=np.int64)[seg] + step
+    return (idx, p0 + d * (v0 + d * (0.5 * a0 + d * jk / 6.0)), v0 + d * (a0 + 0.5 * d * jk),
+            a0 + d * jk)
 
 
 def holder(vmax: float, amax: float, jmax: float, lo: float = -math.inf, hi: float = math.inf):

@@ -135,17 +135,32 @@ class LimitUsage:
 
 
 def measure(traj: JointTrajectory, limits: Limits, rate_hz: float | None = VERIFY_RATE_HZ) -> LimitUsage:
-    """Sample `traj` at `rate_hz` (plus its last instant) and measure peak use of every limit.
+    """Sample `traj` at `rate_hz` (plus its last instant) and measure peak use of every limit; the
+    jerk is the change of acceleration over each step of 1 / rate_hz, the last one ending at the
+    last instant (a last instant a fraction of a step after the grid, or a rounding error after it,
+    would otherwise measure the interpolant's jerk at a single instant there).
     rate_hz=None measures the stored samples themselves (fast; jerk by differences)."""
     if rate_hz is None:
         ts, th, thd, thdd = traj.t, traj.theta, traj.theta_dot, traj.theta_ddot
+        starts = ts[:-1]
+        jerk_from = thdd[:-1]
     else:
-        n = max(2, int(np.ceil(traj.duration * rate_hz)) + 1)
-        ts = traj.t[0] + np.arange(n) / rate_hz
-        ts = np.unique(np.minimum(ts, traj.t[-1]))
-        th, thd, thdd = traj.sample(ts)
+        h = 1.0 / rate_hz
+        t0, t1 = traj.t[0], traj.t[-1]
+        grid = t0 + np.arange(int(np.ceil((t1 - t0) * rate_hz)) + 1) / rate_hz
+        ts = np.append(grid[grid < t1 - 1e-9 * h], t1)  # the grid before the end (not a rounding error short of it)
+        starts = ts[:-1].copy()
+        short = ts.shape[0] > 2 and ts[-1] - ts[-2] < h * (1.0 - 1e-9)
+        if short:  # the last step is a whole step back from the end
+            starts[-1] = t1 - h
+        th, thd, thdd = traj.sample(np.append(ts, starts[-1]) if short else ts)
+        if short:
+            th, thd, thdd, back = th[:-1], thd[:-1], thdd[:-1], thdd[-1]
+        jerk_from = thdd[:-1].copy()
+        if short:
+            jerk_from[-1] = back
     if ts.shape[0] > 1:
-        jerk = np.diff(thdd, axis=0) / np.diff(ts)[:, None]
+        jerk = (thdd[1:] - jerk_from) / (ts[1:] - starts)[:, None]
     else:
         jerk = np.zeros((1, 3))
     vel = np.abs(thd) / limits.velocity
@@ -153,7 +168,7 @@ def measure(traj: JointTrajectory, limits: Limits, rate_hz: float | None = VERIF
     jer = np.abs(jerk) / limits.jerk
     pos_miss = np.maximum(np.maximum(limits.low - th, th - limits.high), 0.0).max(axis=0)
     where = {}
-    for name, arr, tt in (("velocity", vel, ts), ("acceleration", acc, ts), ("jerk", jer, ts[:-1] if ts.shape[0] > 1 else ts)):
+    for name, arr, tt in (("velocity", vel, ts), ("acceleration", acc, ts), ("jerk", jer, starts if ts.shape[0] > 1 else ts)):
         k = int(np.argmax(arr.max(axis=1)))
         where[name] = (int(np.argmax(arr[k])), float(tt[k]))
     return LimitUsage(vel.max(axis=0), acc.max(axis=0), jer.max(axis=0), pos_miss, where)

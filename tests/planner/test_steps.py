@@ -47,6 +47,34 @@ def test_peak_interval_jerk_is_the_densely_sampled_jerk():
     np.testing.assert_allclose(per_interval, peak, rtol=0.02)
 
 
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 10 ** 6), bump=st.floats(-60.0, 60.0), ulps=st.integers(1, 4))
+def test_the_jerk_measured_at_1_khz_is_the_same_for_an_end_a_rounding_error_after_the_grid(seed, bump, ulps):
+    """measure(): a trajectory that ends a rounding error after a 1 kHz instant (as a plan's
+    `arange(K) * dt` clock often does) is measured as one that ends on it, its last step one whole
+    step long. (It once measured a last step of 1e-15 s: the interpolant's jerk at the end instant,
+    1.19x the limit on a plan that keeps it at 1 kHz everywhere.) The last interval's end jerk is
+    made large by a `bump` [rad/s^2] of the last sample's acceleration."""
+    rng = np.random.default_rng(seed)
+    n, dt = 201, 0.005
+    t = np.arange(n) * dt
+    t[-1] = 1.0
+    jerk = rng.uniform(-300.0, 300.0, 3)
+    p = jerk * t[:, None] ** 3 / 6.0
+    v = jerk * t[:, None] ** 2 / 2.0
+    a = jerk * t[:, None]
+    a[-1] += bump
+    limits = Limits(np.tile([-100.0, 100.0], (3, 1)), np.full(3, 1e3), np.full(3, 1e4), np.full(3, 1e3))
+    on = measure(JointTrajectory(t, p, v, a), limits)
+    late = t.copy()
+    late[-1] = 1.0 + ulps * np.spacing(1.0)
+    off = measure(JointTrajectory(late, p, v, a), limits)
+    np.testing.assert_allclose(off.jerk, on.jerk, rtol=1e-6)
+    np.testing.assert_allclose(off.acceleration, on.acceleration, rtol=1e-9)
+    # the grid's own steps: away from the bumped end the constant jerk is measured as it is
+    assert np.all(on.jerk >= np.abs(jerk) / 1e3 * (1 - 1e-6))
+
+
 def test_feasibility_codes_name_each_violation():
     n, dt = 50, 0.01
     t = np.arange(n) * dt
