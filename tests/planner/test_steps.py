@@ -148,8 +148,8 @@ def test_joint_move_ends_exactly_and_keeps_every_limit(project_root, rig_name):
 @given(seed=st.integers(0, 10 ** 6))
 def test_segments_are_sampled_as_ruckig_samples_them_in_their_order(seed):
     """evaluate_segments: every sample of every segment as ruckig's own at_time gives it (the
-    vectorised cubic phases and, for profiles that start with a brake, ruckig itself), segment by
-    segment in the order given, whichever of the two ways each was sampled."""
+    vectorised cubic phases, a brake pre-phase first where a profile starts faster than the limits
+    hold), segment by segment in the order given, with and without such a pre-phase."""
     from controller.planner.chain import SegmentPlanner, evaluate_segments
 
     rng = np.random.default_rng(seed)
