@@ -24,6 +24,7 @@ import toppra.constraint as constraint
 from controller.config import load_rig
 from controller.planner import Planner
 from controller.planner.joint_trajectory import measure
+from controller.planner.threads import one_blas_thread
 
 toppra.setup_logging("CRITICAL")
 MOVES = int(sys.argv[1]) if len(sys.argv) > 1 else 200
@@ -109,5 +110,9 @@ def run(config):
 
 
 if __name__ == "__main__":
-    for config in ("config/camera_gimbal.toml", "config/attitude_rig.toml"):
-        run(config)
+    # one BLAS thread for the whole run, TOPP-RA and the measures included (Planner.move takes one
+    # itself): OpenBLAS's second thread, left spinning after a product outside, counted into the
+    # next timed call, whichever planner it was
+    with one_blas_thread():
+        for config in ("config/camera_gimbal.toml", "config/attitude_rig.toml"):
+            run(config)
