@@ -57,7 +57,10 @@ def compare(rig, name, times, quats):
     p, b = stats(e_plan[~gap]), stats(e_base[~gap])
     ratio = [max(x, FLOOR_DEG) / max(y, FLOOR_DEG) for x, y in zip(p, b)]
     target = LogTarget(times - times[0], quats)(t)
-    reach = project_into_limits(rig.gimbal, target, np.zeros((t.shape[0], 3)), inner_limits(rig.limits))
+    # the floor's joint reference: each joint's mid-range (the projection settles ties by nearness to
+    # it; 0 would sit at or past a stop of a joint whose range is off centre)
+    middle = np.broadcast_to(0.5 * (rig.limits.low + rig.limits.high), (t.shape[0], 3))
+    reach = project_into_limits(rig.gimbal, target, middle, inner_limits(rig.limits))
     floor = np.degrees(angle_between(rig.gimbal.forward(reach), target))[~gap]
     f_rms = stats(floor)[0]
     excess = [stats(np.maximum(e[~gap] - floor, 0.0))[0] for e in (e_plan, e_base)]
