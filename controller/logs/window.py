@@ -50,6 +50,8 @@ def read_log_window(path, *, format: str = "auto", topic=None, columns=None, yaw
         raise LogError(str(exc).splitlines()[0] if str(exc) else f"{path}: cannot read") from None
     if len(log) == 0:
         raise LogError(f"{path}: no usable attitude samples")
+    if len(log) == 1:
+        raise LogError(f"{path}: only one usable attitude sample (a log to play needs two or more)")
     log = log.yaw_origin(yaw_origin)
     first = 0.0 if start is None else float(start)
     if first >= log.duration:

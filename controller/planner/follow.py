@@ -46,9 +46,13 @@ from controller.planner.threads import one_blas_thread
 from controller.planner.transitions import ruckig_between
 from controller.trajectory import validate_timed_quats
 
-__all__ = ["follow", "joint_reference", "joints_on_grid", "attitude_score", "chord_angle", "reaches_lock", "FollowReport"]
+__all__ = ["follow", "joint_reference", "joints_on_grid", "attitude_score", "chord_angle", "reaches_lock", "FollowReport",
+           "MAX_GRID_SAMPLES"]
 
 STOP_TOL_RAD = 1e-6  # a projected joint this close to a limit is held at that stop
+# The memory guard: follow() refuses a log longer than this on its control grid (2.8 h at 200 Hz;
+# a hard log peaks at about 4 KB per grid sample while it is planned)
+MAX_GRID_SAMPLES = 2_000_000
 TWO_PI = 2.0 * np.pi
 # Where a projected path jumps far (_fewer_turns): jumps of a turning joint beyond this are weighed
 # both ways round, each stretch between them takes at most MAX_TURNS whole turns either way, and
@@ -361,6 +365,11 @@ def follow(planner, times, quats, start_theta=None, max_speed: float = 1.0):
     `max_speed` caps the report's max_exact_speed (relative to these times). Returns
     (JointTrajectory, PlanReport)."""
     times, quats = validate_timed_quats(times, quats, "follow")
+    span = float(times[-1] - times[0])
+    if span * planner.rate_hz >= MAX_GRID_SAMPLES:
+        raise ValueError(f"follow: the log spans {span:.6g} s, {span * planner.rate_hz:.3g} samples at {planner.rate_hz:g} Hz, "
+                         f"more than the {MAX_GRID_SAMPLES} ({MAX_GRID_SAMPLES / planner.rate_hz / 3600:.1f} h) one plan "
+                         f"may hold: plan a shorter window of it (or play it faster)")
     if start_theta is not None:
         start_theta = planner.check_start(start_theta)
     gimbal, limits, rate = planner.gimbal, inner_limits(planner.limits), planner.rate_hz

@@ -88,3 +88,15 @@ def test_replay_dry_run_at_auto_speed_reports_both(tmp_path, capsys):
 def test_a_speed_that_is_neither_a_number_nor_auto_is_bad_input(capsys, bad, tmp_path):
     code, _, err = _run(capsys, ["plan", "--log", str(_swing_csv(tmp_path)), "--speed", bad])
     assert code == 2 and "--speed" in err
+
+
+@pytest.mark.parametrize("command", ["plan", "replay"])
+def test_a_speed_so_slow_the_plan_would_not_fit_in_memory_is_refused_in_one_line(capsys, tmp_path, command):
+    # 5 s at 1e-9 x real time is 5e9 s, 1e12 samples at 200 Hz: refused before anything is
+    # allocated or sent (it once ended in an internal MemoryError)
+    log = str(_swing_csv(tmp_path))
+    argv = ["plan", "--log", log] if command == "plan" else ["--port", "sim", "--clock", "virtual", "replay", log]
+    code, out, err = _run(capsys, ["--config", CAMERA] + argv + ["--speed", "1e-9"])
+    assert code == 2, (out, err)
+    assert len(err.strip().splitlines()) == 1 and "swing.csv: cannot plan" in err and "2000000" in err, err
+    assert "internal error" not in err and "Traceback" not in err

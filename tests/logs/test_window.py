@@ -53,6 +53,14 @@ def test_bad_windows_name_the_option(tmp_path, kwargs, needle):
         read_log_window(path, **kwargs)
 
 
+def test_a_log_of_one_sample_says_so(tmp_path):
+    # (it once said "--start 0 s is past the end", of a command given no --start)
+    path, _, _ = _csv(tmp_path, n=1)
+    with pytest.raises(LogError, match=r"log\.csv: only one usable attitude sample") as err:
+        read_log_window(path)
+    assert "--start" not in str(err.value)
+
+
 def test_missing_file_is_a_log_error(tmp_path):
     with pytest.raises(LogError, match="nope.csv"):
         read_log_window(tmp_path / "nope.csv")

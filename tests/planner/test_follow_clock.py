@@ -99,3 +99,14 @@ def test_a_bridge_that_cannot_fit_its_gap_catches_up_and_says_so(rigs):
     assert err[np.searchsorted(traj.t, b)] > 5.0  # behind when the log comes back
     assert err[traj.t >= b + late + 0.05].max() < 1e-6  # then on it, at its own time
     assert traj.duration == pytest.approx(5.995, abs=0.006)
+
+
+def test_a_log_longer_than_one_plan_may_hold_is_refused_before_it_is_planned(rigs):
+    # two samples a day apart: 17 million samples on the 200 Hz grid, refused by the memory guard,
+    # with its figures, before a grid is made (a --speed of 1e-9 once ended in a MemoryError)
+    from controller.planner.follow import MAX_GRID_SAMPLES
+
+    rig, planner = rigs["camera_gimbal"]
+    q = quat_from_euler(np.radians([[0.0, 0.0, 0.0], [10.0, 0.0, 0.0]]), "ZYX")
+    with pytest.raises(ValueError, match=rf"follow: the log spans 86400 s, 1\.73e\+07 samples at 200 Hz, more than the {MAX_GRID_SAMPLES}"):
+        planner.follow(np.array([0.0, 86400.0]), q)
