@@ -91,12 +91,14 @@ def test_a_speed_that_is_neither_a_number_nor_auto_is_bad_input(capsys, bad, tmp
 
 
 @pytest.mark.parametrize("command", ["plan", "replay"])
-def test_a_speed_so_slow_the_plan_would_not_fit_in_memory_is_refused_in_one_line(capsys, tmp_path, command):
+@pytest.mark.parametrize("speed, needle", [("1e-9", "more than the 2000000"), ("1e308", "less than one control period")])
+def test_a_speed_that_leaves_nothing_to_plan_is_refused_in_one_line(capsys, tmp_path, command, speed, needle):
     # 5 s at 1e-9 x real time is 5e9 s, 1e12 samples at 200 Hz: refused before anything is
-    # allocated or sent (it once ended in an internal MemoryError)
+    # allocated or sent (it once ended in an internal MemoryError); at 1e308 x it is 5e-308 s, less
+    # than a control period (its rates overflowed: "Expected `q` to be finite")
     log = str(_swing_csv(tmp_path))
     argv = ["plan", "--log", log] if command == "plan" else ["--port", "sim", "--clock", "virtual", "replay", log]
-    code, out, err = _run(capsys, ["--config", CAMERA] + argv + ["--speed", "1e-9"])
+    code, out, err = _run(capsys, ["--config", CAMERA] + argv + ["--speed", speed])
     assert code == 2, (out, err)
-    assert len(err.strip().splitlines()) == 1 and "swing.csv: cannot plan" in err and "2000000" in err, err
+    assert len(err.strip().splitlines()) == 1 and "swing.csv: cannot plan" in err and needle in err, err
     assert "internal error" not in err and "Traceback" not in err

@@ -101,7 +101,7 @@ def test_a_bridge_that_cannot_fit_its_gap_catches_up_and_says_so(rigs):
     assert traj.duration == pytest.approx(5.995, abs=0.006)
 
 
-def test_a_log_longer_than_one_plan_may_hold_is_refused_before_it_is_planned(rigs):
+def test_a_log_too_long_for_one_plan_or_shorter_than_a_control_period_is_refused(rigs):
     # two samples a day apart: 17 million samples on the 200 Hz grid, refused by the memory guard,
     # with its figures, before a grid is made (a --speed of 1e-9 once ended in a MemoryError)
     from controller.planner.follow import MAX_GRID_SAMPLES
@@ -110,3 +110,8 @@ def test_a_log_longer_than_one_plan_may_hold_is_refused_before_it_is_planned(rig
     q = quat_from_euler(np.radians([[0.0, 0.0, 0.0], [10.0, 0.0, 0.0]]), "ZYX")
     with pytest.raises(ValueError, match=rf"follow: the log spans 86400 s, 1\.73e\+07 samples at 200 Hz, more than the {MAX_GRID_SAMPLES}"):
         planner.follow(np.array([0.0, 86400.0]), q)
+    # and one shorter than a control period (two samples a millisecond apart) has nothing to follow
+    with pytest.raises(ValueError, match=r"follow: the log spans 0\.001 s, less than one control period \(0\.005 s at 200 Hz\)"):
+        planner.follow(np.array([0.0, 0.001]), q)
+    traj, _ = planner.follow(np.array([0.0]), q[:1])  # a single sample is held
+    assert traj.t.shape == (1,)
