@@ -135,8 +135,14 @@ def validate_timed_quats(times, quats, who: str, min_samples: int = 1):
     Raises ValueError naming `who` and the first bad sample: wrong shapes, fewer than
     `min_samples`, non-finite times or quaternions, zero quaternions, times not strictly increasing.
     """
-    times = np.asarray(times, dtype=np.float64)
-    quats = np.asarray(quats, dtype=np.float64)
+    try:
+        times = np.asarray(times, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{who}: `times` must be numbers (seconds): {exc}") from None
+    try:
+        quats = np.asarray(quats, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{who}: `quats` must be numbers (w, x, y, z): {exc}") from None
     if times.ndim != 1 or times.shape[0] < min_samples:
         raise ValueError(f"{who}: expected `times` of shape (N,) with N >= {min_samples} seconds, got shape {times.shape}")
     if quats.shape != (times.shape[0], 4):

@@ -98,6 +98,11 @@ def test_spline_bad_input_names_the_sample():
         QuaternionSpline(np.arange(4.0), q)
     with pytest.raises(ValueError, match="shape"):
         QuaternionSpline(np.arange(4.0), q[:, :3])
+    # not numbers: a ValueError that names what (numpy's own message alone named neither)
+    with pytest.raises(ValueError, match=r"`times` must be numbers \(seconds\): could not convert string to float: 'a'"):
+        QuaternionSpline(["a", "b"], q[:2])
+    with pytest.raises(ValueError, match=r"`quats` must be numbers \(w, x, y, z\)"):
+        QuaternionSpline(np.arange(2.0), [["w", 0, 0, 0], [1, 0, 0, 0]])
 
 
 @settings(max_examples=25, deadline=None)
