@@ -370,7 +370,7 @@ def follow(planner, times, quats, start_theta=None, max_speed: float = 1.0):
         raise ValueError(f"follow: the log spans {span:.6g} s, {span * planner.rate_hz:.3g} samples at {planner.rate_hz:g} Hz, "
                          f"more than the {MAX_GRID_SAMPLES} ({MAX_GRID_SAMPLES / planner.rate_hz / 3600:.1f} h) one plan "
                          f"may hold: plan a shorter window of it (or play it faster)")
-    if 0.0 < span * planner.rate_hz < 1.0:  # (its samples' rates overflow where the span is down at 1e-300 s)
+    if 0.0 < span * planner.rate_hz < 1.0:  # (a span down at 1e-300 s overflows its samples' rates)
         raise ValueError(f"follow: the log spans {span:.3g} s, less than one control period ({1.0 / planner.rate_hz:g} s "
                          f"at {planner.rate_hz:g} Hz): too short to follow (play it slower)")
     if start_theta is not None:

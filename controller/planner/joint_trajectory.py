@@ -149,16 +149,11 @@ def measure(traj: JointTrajectory, limits: Limits, rate_hz: float | None = VERIF
         t0, t1 = traj.t[0], traj.t[-1]
         grid = t0 + np.arange(int(np.ceil((t1 - t0) * rate_hz)) + 1) / rate_hz
         ts = np.append(grid[grid < t1 - 1e-9 * h], t1)  # the grid before the end (not a rounding error short of it)
-        starts = ts[:-1].copy()
-        short = ts.shape[0] > 2 and ts[-1] - ts[-2] < h * (1.0 - 1e-9)
-        if short:  # the last step is a whole step back from the end
+        th, thd, thdd = traj.sample(ts)
+        starts, jerk_from = ts[:-1].copy(), thdd[:-1].copy()
+        if ts.shape[0] > 2 and ts[-1] - ts[-2] < h * (1.0 - 1e-9):  # the last step: a whole step back from the end
             starts[-1] = t1 - h
-        th, thd, thdd = traj.sample(np.append(ts, starts[-1]) if short else ts)
-        if short:
-            th, thd, thdd, back = th[:-1], thd[:-1], thdd[:-1], thdd[-1]
-        jerk_from = thdd[:-1].copy()
-        if short:
-            jerk_from[-1] = back
+            jerk_from[-1] = traj.sample(starts[-1:])[2][0]
     if ts.shape[0] > 1:
         jerk = (thdd[1:] - jerk_from) / (ts[1:] - starts)[:, None]
     else:
