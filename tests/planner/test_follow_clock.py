@@ -5,6 +5,7 @@ unwinds. On generated hand-held logs with capture gaps (sim.sensor_logs) and han
 import numpy as np
 import pytest
 
+from controller.planner.follow import MAX_GRID_SAMPLES
 from controller.planner.joint_trajectory import measure
 from controller.rotation import angle_between, quat_from_euler
 from controller.stream import LogTarget
@@ -104,8 +105,6 @@ def test_a_bridge_that_cannot_fit_its_gap_catches_up_and_says_so(rigs):
 def test_a_log_too_long_for_one_plan_or_shorter_than_a_control_period_is_refused(rigs):
     # two samples a day apart: 17 million samples on the 200 Hz grid, refused by the memory guard,
     # with its figures, before a grid is made (a --speed of 1e-9 once ended in a MemoryError)
-    from controller.planner.follow import MAX_GRID_SAMPLES
-
     rig, planner = rigs["camera_gimbal"]
     q = quat_from_euler(np.radians([[0.0, 0.0, 0.0], [10.0, 0.0, 0.0]]), "ZYX")
     with pytest.raises(ValueError, match=rf"follow: the log spans 86400 s, 1\.73e\+07 samples at 200 Hz, more than the {MAX_GRID_SAMPLES}"):
