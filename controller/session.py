@@ -22,7 +22,7 @@ from controller.recording import SUFFIXES, open_recorder
 from controller.rig import Rig, RigError
 from controller.stream import StreamResult, Streamer
 
-__all__ = ["Session", "SessionError", "EnableError", "find_simulator", "read_start", "play", "check_output_paths",
+__all__ = ["Session", "SessionError", "EnableError", "find_simulator", "read_start", "play", "check_output_paths", "check_writable",
            "MEASURED_LIMIT_TOLERANCE_RAD", "SIM_TIMEOUT_MS", "SIM_VIRTUAL_TIMEOUT_MS",
            "AT_STOP_TOLERANCE_RAD"]
 
@@ -200,8 +200,31 @@ def check_output_paths(cfg, *, record=None, report=None, render=None) -> None:
         if Path(render).suffix.lower() not in (".mp4", ".gif"):
             raise SessionError(f"--render {render}: the video must end in .mp4 or .gif")
     for flag, value in (("record", record), ("report", report), ("render", render)):
-        if value and not Path(value).resolve().parent.exists():
-            try:
-                Path(value).resolve().parent.mkdir(parents=True, exist_ok=True)
-            except OSError as exc:
-                raise SessionError(f"--{flag} {value}: cannot create its folder ({exc.strerror})") from None
+        if value:
+            check_writable(f"--{flag}", value)
+
+
+def check_writable(option: str, path) -> None:
+    """Refuse an output file that cannot be written, before anything is done (its folder is created
+    where missing; the file is opened for appending, and removed again where it was not there):
+    SessionError naming `option` and `path` (a report written only after a run once failed there,
+    after the rig had moved, with the bare OSError)."""
+    out = Path(path)
+    folder = out.resolve().parent
+    if folder.exists() and not folder.is_dir():
+        raise SessionError(f"{option} {path}: {folder} is a file, not a folder")
+    if not folder.exists():
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise SessionError(f"{option} {path}: cannot create its folder ({exc.strerror})") from None
+    if out.is_dir():
+        raise SessionError(f"{option} {path}: is a folder, not a file")
+    existed = out.exists()
+    try:
+        with open(out, "ab"):
+            pass
+    except OSError as exc:
+        raise SessionError(f"{option} {path}: cannot write it ({exc.strerror})") from None
+    if not existed:
+        out.unlink(missing_ok=True)

@@ -13,7 +13,7 @@ from controller.figures import human_summary, summary
 from controller.kinematics import UnreachableError
 from controller.replay import auto_speed, plan_log
 from controller.rotation import angle_between
-from controller.session import Session, check_output_paths
+from controller.session import Session, check_output_paths, check_writable
 from controller.stream import Segment
 
 __all__ = ["register", "cmd_point", "cmd_home", "cmd_plan", "POINT_SETTLE_S"]
@@ -92,6 +92,10 @@ def cmd_plan(args, cfg, out) -> int:
     q = target_quat(args, cfg.gimbal)
     if (q is None) == (args.log is None):
         raise BadInput("plan: give a target (--quat, --euler, --hpr or --look-at) or --log LOG, not both")
+    for option, path in (("--out", args.out), ("--plot", args.plot)):
+        if path:  # before the plan, not after it
+            with command_errors(cfg.bus.port):
+                check_writable(option, path)
     speed = 1.0
     if args.log is not None:
         window = log_window(args, args.log)

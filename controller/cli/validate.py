@@ -27,6 +27,7 @@ from pathlib import Path
 from controller.cli.inputs import resolve_config
 from controller.cli.output import BadInput
 from controller.logs import FORMATS
+from controller.session import SessionError, check_writable
 from controller.validate import (AUTO_SPEED, DEFAULT_CASE_TIMEOUT_S, LOCAL, LogOptions, Thresholds, ValidateError,
                                  case_line, json_object, junit_xml, make_cases, markdown_summary, open_engine, validate)
 
@@ -133,13 +134,16 @@ def _output_path(flag: str, value):
     if value is None:
         return None
     path = Path(value)
-    folder = path if flag == "--out" else path.parent
+    if flag != "--out":  # a file: written at the end, so tried now (it once failed after every case had run)
+        try:
+            check_writable(flag, path)
+        except SessionError as exc:
+            raise BadInput(str(exc)) from None
+        return path
     try:
-        folder.mkdir(parents=True, exist_ok=True)
+        path.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise BadInput(f"{flag} {value}: cannot create {folder} ({exc.strerror or exc})") from None
-    if flag != "--out" and path.is_dir():
-        raise BadInput(f"{flag} {value}: is a folder; give a file name")
+        raise BadInput(f"{flag} {value}: cannot create {path} ({exc.strerror or exc})") from None
     return path
 
 
@@ -177,13 +181,15 @@ def cmd_validate(args, cfg, out) -> int:
     finally:
         bar.clear()
         engine.close()
-    written = []
-    if junit is not None:
-        junit.write_text(junit_xml(v))
-        written.append(f"JUnit {junit}")
-    if summary is not None:
-        summary.write_text(markdown_summary(v, summary))
-        written.append(f"summary {summary}")
+    written, unwritten = [], []
+    for flag, label, path, text in (("--junit", "JUnit", junit, junit_xml), ("--summary", "summary", summary,
+                                                                             lambda v: markdown_summary(v, summary))):
+        if path is not None:
+            try:  # (a file that could be written before the cases ran may not be now: the figures still print)
+                path.write_text(text(v))
+                written.append(f"{label} {path}")
+            except OSError as exc:
+                unwritten.append(f"{flag} {path}: cannot write it ({exc.strerror or exc})")
     if out_dir is not None:
         written.append(f"per case {out_dir}/")
     data = json_object(v)
@@ -196,4 +202,6 @@ def cmd_validate(args, cfg, out) -> int:
         print(json.dumps(data), flush=True)
     else:
         print(human, flush=True)
-    return v.exit_status
+    for line in unwritten:
+        out.error(line)
+    return v.exit_status if not unwritten else max(v.exit_status, 1)

@@ -86,12 +86,23 @@ def bad_inputs(tmp_path, shared_logs):
         "usage": (["point", "--quat", "1", "0"], "--quat"),
         "bad speed": (["replay", str(shared_logs / "px4" / "pyulog_sample.ulg"), "--speed", "0"], "--speed"),
         "window past the end": (["replay", str(shared_logs / "px4" / "pyulog_sample.ulg"), "--start", "500"], "lasts"),
+        # outputs written only after a run (a report, a plot) are tried first: they once failed after
+        # the rig had moved, or after the plan, with the bare OSError or an internal error
+        "report that cannot be written": (["point", "--hpr", "10", "0", "0", "--report", "/proc/gimbal-report.png"],
+                                          "--report /proc/gimbal-report.png: cannot write it"),
+        "report that is a folder": (["replay", str(shared_logs / "px4" / "pyulog_sample.ulg"), "--report", str(tmp_path)],
+                                    "is a folder, not a file"),
+        "record under a file": (["point", "--hpr", "10", "0", "0", "--record", _write(tmp_path, "f.txt", "x") + "/r.csv"],
+                                "f.txt is a file, not a folder"),
+        "plot that cannot be written": (["plan", "--hpr", "10", "0", "0", "--plot", "/proc/gimbal-plot.png"],
+                                        "--plot /proc/gimbal-plot.png: cannot write it"),
     }
 
 
 CASES = ["missing file", "truncated ulog", "random bytes as ulog", "csv unknown columns", "only-NaN quaternions",
          "zero quaternions in a log", "zero quaternion target", "unreachable point", "euler without seq",
-         "bad config key", "usage", "bad speed", "window past the end"]
+         "bad config key", "usage", "bad speed", "window past the end", "report that cannot be written",
+         "report that is a folder", "record under a file", "plot that cannot be written"]
 
 
 @pytest.mark.parametrize("case", CASES)

@@ -61,6 +61,9 @@ def test_repeated_config_is_a_rig_each_and_the_global_config_still_works(short_l
     (["--start", "3", "--end", "2"], "need start < end"),
     (["--config", "nope.toml"], "nope.toml"),
     (["--scheduler", "not-an-address"], "tcp://HOST:PORT"),
+    # files written after the cases are tried before them (a failed write once lost every case's figures)
+    (["--junit", "/proc/gimbal-validate.xml"], "--junit /proc/gimbal-validate.xml: cannot write it"),
+    (["--summary", "/proc/gimbal-validate.md"], "--summary /proc/gimbal-validate.md: cannot write it"),
 ])
 def test_bad_usage_is_one_line_and_exit_2(short_logs, tmp_path, extra, message):
     junit = tmp_path / "v.xml"
