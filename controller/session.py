@@ -22,8 +22,8 @@ from controller.recording import SUFFIXES, open_recorder
 from controller.rig import Rig, RigError
 from controller.stream import StreamResult, Streamer
 
-__all__ = ["Session", "SessionError", "EnableError", "find_simulator", "read_start", "play", "check_output_paths", "check_writable",
-           "MEASURED_LIMIT_TOLERANCE_RAD", "SIM_TIMEOUT_MS", "SIM_VIRTUAL_TIMEOUT_MS",
+__all__ = ["Session", "SessionError", "EnableError", "find_simulator", "read_start", "play", "check_output_paths",
+           "check_writable", "MEASURED_LIMIT_TOLERANCE_RAD", "SIM_TIMEOUT_MS", "SIM_VIRTUAL_TIMEOUT_MS",
            "AT_STOP_TOLERANCE_RAD"]
 
 # A measured joint this far beyond a position limit counts as a violation [rad] (2 servo ticks).

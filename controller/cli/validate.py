@@ -182,11 +182,12 @@ def cmd_validate(args, cfg, out) -> int:
         bar.clear()
         engine.close()
     written, unwritten = [], []
-    for flag, label, path, text in (("--junit", "JUnit", junit, junit_xml), ("--summary", "summary", summary,
-                                                                             lambda v: markdown_summary(v, summary))):
+    files = (("--junit", "JUnit", junit, lambda: junit_xml(v)),
+             ("--summary", "summary", summary, lambda: markdown_summary(v, summary)))
+    for flag, label, path, text in files:
         if path is not None:
             try:  # (a file that could be written before the cases ran may not be now: the figures still print)
-                path.write_text(text(v))
+                path.write_text(text())
                 written.append(f"{label} {path}")
             except OSError as exc:
                 unwritten.append(f"{flag} {path}: cannot write it ({exc.strerror or exc})")
