@@ -102,7 +102,13 @@ def _as_angles(value, name: str) -> np.ndarray:
 def quat_normalize(q) -> np.ndarray:
     """Unit quaternion(s) (..., 4) from q; raises RotationError (a ValueError) on zero, NaN or inf."""
     q = as_float_array(q, "q", (4,))
-    norm = np.linalg.norm(q, axis=-1, keepdims=True)
+    with np.errstate(over="ignore"):
+        norm = np.linalg.norm(q, axis=-1, keepdims=True)
+    big = ~np.isfinite(norm[..., 0])  # components beyond 1e154 square past the largest float: scaled first
+    if np.any(big):
+        q = q.copy()
+        q[big] = q[big] / np.max(np.abs(q[big]), axis=-1, keepdims=True)
+        norm = np.linalg.norm(q, axis=-1, keepdims=True)
     if np.any(norm < 1e-12):
         raise RotationError(f"Expected `q` to be a non-zero quaternion, got norm {float(np.min(norm)):.3g}.")
     return q / norm

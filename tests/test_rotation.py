@@ -293,6 +293,19 @@ def test_bad_quaternions_raise(bad, match):
             fn(bad)
 
 
+@settings(max_examples=50, deadline=None)
+@given(seed=st.integers(0, 10 ** 6), exponent=st.floats(-6.0, 308.0))
+def test_a_quaternion_normalises_the_same_at_any_scale(seed, exponent):
+    # (components beyond 1e154 once squared to inf: `gimbal point --quat 1 0 0 1e308` ended in an
+    # internal error; a batch keeps its ordinary rows as they were)
+    q = r.quat_normalize(np.random.default_rng(seed).normal(size=4))
+    big = q * 10.0 ** exponent / 2.0
+    np.testing.assert_allclose(r.quat_normalize(big), q, rtol=0, atol=1e-15)
+    both = r.quat_normalize(np.stack((q, big)))
+    np.testing.assert_array_equal(both[0], r.quat_normalize(q))
+    np.testing.assert_allclose(both[1], q, rtol=0, atol=1e-15)
+
+
 def test_bad_matrices_and_sequences_raise():
     with pytest.raises(ValueError, match="rotation matrix"):
         r.quat_from_matrix(np.diag([1.0, 1.0, 1.1]))

@@ -51,7 +51,7 @@ def target_quat(args, gimbal) -> np.ndarray | None:
     try:
         if args.quat is not None:
             q = np.array(args.quat, dtype=float)
-            if not np.all(np.isfinite(q)) or np.linalg.norm(q) < 1e-9:
+            if not np.all(np.isfinite(q)) or np.max(np.abs(q)) < 1e-9:  # (a norm of 1e308 overflows)
                 raise BadInput(f"--quat {' '.join(f'{v:g}' for v in q)}: not a usable quaternion (zero, NaN or inf)")
             return quat_normalize(q)
         if args.euler is not None:

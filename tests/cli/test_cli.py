@@ -116,6 +116,15 @@ def test_bad_input_exits_2_with_one_line_and_sends_nothing(case, tmp_path, share
     assert _untouched(emulated)
 
 
+def test_a_quaternion_of_huge_components_is_its_unit_quaternion(tmp_path, capsys):
+    # (1e308 squared overflowed: the target became a zero quaternion, then an internal error)
+    huge, unit = tmp_path / "huge.csv", tmp_path / "unit.csv"
+    code, out, err = _run(capsys, ["plan", "--quat", "1", "0", "0", "1e308", "--out", str(huge)])
+    assert code == 0 and "warn" not in err.lower(), err  # (nor numpy's overflow warning on the way)
+    assert _run(capsys, ["plan", "--quat", "0", "0", "0", "1", "--out", str(unit)])[0] == 0
+    assert huge.read_text() == unit.read_text()
+
+
 def test_bad_input_under_json_ends_with_a_json_line(tmp_path, emulated, capsys):
     code, out, err = _run(capsys, ["--port", emulated.port, "--json", "point", "--quat", "0", "0", "0", "0"])
     assert code == 2
