@@ -99,16 +99,22 @@ def _as_angles(value, name: str) -> np.ndarray:
     return arr
 
 
+def _scaled_norm(v: np.ndarray):
+    """(v, |v| (..., 1)) over the last axis of the finite array v, where rows with components beyond
+    1e154 (whose squares pass the largest float) are first divided by their largest component."""
+    with np.errstate(over="ignore"):
+        norm = np.linalg.norm(v, axis=-1, keepdims=True)
+    big = ~np.isfinite(norm[..., 0])
+    if np.any(big):
+        v = v.copy()
+        v[big] = v[big] / np.max(np.abs(v[big]), axis=-1, keepdims=True)
+        norm = np.linalg.norm(v, axis=-1, keepdims=True)
+    return v, norm
+
+
 def quat_normalize(q) -> np.ndarray:
     """Unit quaternion(s) (..., 4) from q; raises RotationError (a ValueError) on zero, NaN or inf."""
-    q = as_float_array(q, "q", (4,))
-    with np.errstate(over="ignore"):
-        norm = np.linalg.norm(q, axis=-1, keepdims=True)
-    big = ~np.isfinite(norm[..., 0])  # components beyond 1e154 square past the largest float: scaled first
-    if np.any(big):
-        q = q.copy()
-        q[big] = q[big] / np.max(np.abs(q[big]), axis=-1, keepdims=True)
-        norm = np.linalg.norm(q, axis=-1, keepdims=True)
+    q, norm = _scaled_norm(as_float_array(q, "q", (4,)))
     if np.any(norm < 1e-12):
         raise RotationError(f"Expected `q` to be a non-zero quaternion, got norm {float(np.min(norm)):.3g}.")
     return q / norm
@@ -451,7 +457,7 @@ def hpr_from_quat(q, degrees: bool = False) -> np.ndarray:
 
 
 def _unit(v: np.ndarray, name: str) -> np.ndarray:
-    n = np.linalg.norm(v, axis=-1, keepdims=True)
+    v, n = _scaled_norm(v)
     if np.any(n < 1e-12):
         raise RotationError(f"Expected `{name}` to be a non-zero vector, got a zero vector.")
     return v / n

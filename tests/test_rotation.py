@@ -306,6 +306,14 @@ def test_a_quaternion_normalises_the_same_at_any_scale(seed, exponent):
     np.testing.assert_allclose(both[1], q, rtol=0, atol=1e-15)
 
 
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 10 ** 6), exponent=st.floats(-6.0, 307.0))
+def test_look_at_does_not_depend_on_the_length_of_the_direction(seed, exponent):
+    # (a direction of 1e308 once made a NaN matrix: "Expected `matrix` to be finite")
+    d = np.random.default_rng(seed).normal(size=3)
+    np.testing.assert_allclose(r.look_at(d * 10.0 ** exponent / 3.0), r.look_at(d), rtol=0, atol=1e-12)
+
+
 def test_bad_matrices_and_sequences_raise():
     with pytest.raises(ValueError, match="rotation matrix"):
         r.quat_from_matrix(np.diag([1.0, 1.0, 1.1]))
