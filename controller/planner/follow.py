@@ -102,8 +102,8 @@ def joints_on_grid(planner, ref, start_theta=None, through_lock: bool = True):
             # sample its stretch's turns were chosen at, leaving a turn there instead)
             for a, b in runs(outside):
                 if turns[a:b].any():
-                    s0 = a - 1 if a > 0 and ref.piece[a - 1] == ref.piece[a] else a  # with its entry and exit
-                    s1 = b + 1 if b < K and ref.piece[b] == ref.piece[b - 1] else b
+                    enter, leave = _joined(ref.piece, a, b)  # with its entry and exit
+                    s0, s1 = a - enter, b + leave
                     if not np.abs(np.diff(again[s0:s1], axis=0)).max(initial=0.0) >= WHOLE_TURN_STEP_RAD:
                         th[a:b] = again[a:b]
     thd, thdd = reference_rates(gimbal, th, ref.omega, ref.omega_dot, ref.piece)
@@ -138,13 +138,11 @@ def _fewer_turns(gimbal, q, th, outside, piece, limits, dt, unwinds, start_theta
     time, not error)."""
     turning = limits.high - limits.low >= TWO_PI
     out = np.zeros(th.shape)
-    K = th.shape[0]
     for a, b in runs(outside) if turning.any() else []:
         for j in np.flatnonzero(turning):
             x = th[a:b, j]
             edges = (np.flatnonzero(np.abs(np.diff(x)) > FAR_JUMP_RAD) + a + 1).tolist()
-            enter = a > 0 and piece[a - 1] == piece[a]
-            leave = b < K and piece[b] == piece[b - 1]
+            enter, leave = _joined(piece, a, b)
             far_end = any(ok and abs(th[s_, j] - th[s_ - 1, j]) > FAR_JUMP_RAD for s_, ok in ((a, enter), (b, leave)))
             if not edges and not far_end:
                 continue
@@ -195,6 +193,12 @@ def _swing_cost(gimbal, q, th, j, velocity, dt, s, turns):
     return float(np.sum(chord_angle(gimbal.forward(theta), q[rows]) ** 2) * dt)
 
 
+def _joined(piece, a: int, b: int) -> tuple[bool, bool]:
+    """Whether the run [a, b) of samples is entered from, and left to, a sample of its own gap-free
+    piece (`piece` (K,), -1 in gaps)."""
+    return bool(a > 0 and piece[a - 1] == piece[a]), bool(b < piece.shape[0] and piece[b] == piece[b - 1])
+
+
 def _projected_runs(ref, outside, th, limits, dt) -> Runs:
     """projection.Runs of the samples `outside` (K,) bool (rows in order): its runs of consecutive
     samples (each inside one gap-free piece: gap samples are never outside), entered from and left
@@ -202,8 +206,9 @@ def _projected_runs(ref, outside, th, limits, dt) -> Runs:
     bounds, enter, leave = [], [], []
     i = 0
     for a, b in runs(outside):
-        enter.append(th[a - 1].copy() if a > 0 and ref.piece[a - 1] == ref.piece[a] else None)
-        leave.append(th[b].copy() if b < ref.n and ref.piece[b] == ref.piece[b - 1] else None)
+        entered, left = _joined(ref.piece, a, b)
+        enter.append(th[a - 1].copy() if entered else None)
+        leave.append(th[b].copy() if left else None)
         bounds.append((i, i + b - a))
         i += b - a
     return Runs(dt, limits.velocity, bounds, enter, leave)
@@ -366,11 +371,12 @@ def follow(planner, times, quats, start_theta=None, max_speed: float = 1.0):
     (JointTrajectory, PlanReport)."""
     times, quats = validate_timed_quats(times, quats, "follow")
     span = float(times[-1] - times[0])
-    if span * planner.rate_hz >= MAX_GRID_SAMPLES:
-        raise ValueError(f"follow: the log spans {span:.6g} s, {span * planner.rate_hz:.3g} samples at {planner.rate_hz:g} Hz, "
+    periods = span * planner.rate_hz
+    if periods >= MAX_GRID_SAMPLES:
+        raise ValueError(f"follow: the log spans {span:.6g} s, {periods:.3g} samples at {planner.rate_hz:g} Hz, "
                          f"more than the {MAX_GRID_SAMPLES} ({MAX_GRID_SAMPLES / planner.rate_hz / 3600:.1f} h) one plan "
                          f"may hold: plan a shorter window of it (or play it faster)")
-    if 0.0 < span * planner.rate_hz < 1.0:  # (a span down at 1e-300 s overflows its samples' rates)
+    if 0.0 < periods < 1.0:  # (a span down at 1e-300 s overflows its samples' rates)
         raise ValueError(f"follow: the log spans {span:.3g} s, less than one control period ({1.0 / planner.rate_hz:g} s "
                          f"at {planner.rate_hz:g} Hz): too short to follow (play it slower)")
     if start_theta is not None:

@@ -254,10 +254,8 @@ def repair_reference(limits: Limits, piece, gap_spans, th, thd, thdd, bad, jump,
     more joints crossed by one transition each) the repair is made without the guard too, and each
     stretch keeps the one that misses the log less: on generated camera logs the guard halves the
     error of some branch switches and adds a tenth to others'."""
-    out_p, out_v, out_a = th.copy(), thd.copy(), thdd.copy()
-    replaced = np.zeros(th.shape, dtype=bool)
     variants = _windows(limits, piece, gap_spans, th, thd, thdd, bad, jump, holdable, anchorable, lock, dt, score)
-    reps = [Repaired(out_p.copy(), out_v.copy(), out_a.copy(), replaced.copy(), [], []) for _ in variants]
+    reps = [Repaired(th.copy(), thd.copy(), thdd.copy(), np.zeros(th.shape, dtype=bool), [], []) for _ in variants]
     for j in range(3):
         st = None if start_state is None or not bad[0, j] else tuple(float(x[j]) for x in start_state)
         res = None
