@@ -86,7 +86,6 @@ def cmd_serve(args, cfg, out) -> int:
     from controller.live.mavlink_link import MavlinkError, open_connection
 
     address = _endpoints(args)
-    web = _web_address(args)
     with command_errors(cfg.bus.port):
         check_output_paths(cfg, record=args.record)
     json_server = conn = None
@@ -103,6 +102,7 @@ def cmd_serve(args, cfg, out) -> int:
                     conn = open_connection(args.mavlink, args.sysid, args.compid)
                 except MavlinkError as exc:
                     raise BadInput(str(exc)) from None
+            web = _web_address(args)      # after the others are bound: --web on --listen's port is refused here
             with command_errors(cfg.bus.port):
                 controller = RigController.open(cfg, clock="wall", record=args.record)
         except BaseException:

@@ -90,9 +90,9 @@ def main(argv: list[str] | None = None) -> int:
     """Run the `gimbal` command with ``argv`` (default sys.argv[1:]); returns the exit status."""
     os.environ.setdefault("MUJOCO_GL", "egl")
     argv = list(sys.argv[1:] if argv is None else argv)
-    parser = build_parser()
     out = Output("--json" in argv)
     try:
+        parser = build_parser()
         try:
             args = parser.parse_args(argv)
         except SystemExit as exc:           # --help

@@ -32,7 +32,7 @@ from controller.config import RigConfig, load_rig
 from controller.dynamixel import BusError
 from controller.live.loop import SETTLE_TOLERANCE_DEG, LiveLoop, TargetSlot
 from controller.live.status import Counters, Status, StatusHub, Subscription
-from controller.live.targets import angular_velocity, numbers, orientation
+from controller.live.targets import angular_velocity, orientation
 from controller.planner import Planner
 from controller.recording import open_recorder
 from controller.rig import RigError
@@ -142,7 +142,7 @@ class RigController:
         its Status instead. ``received_ns``: when the target arrived (time.monotonic_ns), for
         latency figures. ValueError for a malformed target (nothing moves); RigFault after a fault."""
         q = orientation(quat=quat, euler=euler, seq=seq, hpr=hpr, look_at=look_at, matrix=matrix, degrees=degrees)
-        w = None if omega is None else numbers(omega, (3,), "omega")
+        w = None if omega is None else angular_velocity(omega)
         self._check()
         seq_no = self._slot.put("hold", q, w, received_ns)
         return self._wait_if(wait, seq_no, timeout, "point")

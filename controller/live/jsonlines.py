@@ -40,6 +40,7 @@ DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 8765
 MAX_LINE_BYTES = 65536
 DEFAULT_SUBSCRIBE_HZ = 10.0
+MIN_SUBSCRIBE_HZ = 0.01  # one status a 100 s: slower is a timer no thread wait can hold
 # command -> the keys it accepts (besides "cmd" and "id")
 COMMANDS = {
     "point": ("quat", "euler", "seq", "hpr", "look_at", "matrix", "degrees"),
@@ -55,7 +56,7 @@ def parse_listen(text: str) -> tuple[str, int]:
     if not isinstance(text, str) or not text.strip():
         raise ValueError("--listen: expected HOST:PORT, e.g. 127.0.0.1:8765")
     text = text.strip()
-    if text.isdigit():
+    if _digits(text):
         host, port_s = DEFAULT_HOST, text
     elif text.startswith("[") and "]" in text:             # [::1]:8765
         host, _, rest = text[1:].partition("]")
@@ -70,9 +71,14 @@ def parse_listen(text: str) -> tuple[str, int]:
                 ipaddress.IPv6Address(host)
             except ValueError:
                 raise ValueError(f"--listen {text}: expected HOST:PORT (an IPv6 address goes in brackets: [::1]:8765)") from None
-    if not port_s.isdigit() or not 0 <= int(port_s) <= 65535:
+    if not _digits(port_s) or not 0 <= int(port_s) <= 65535:
         raise ValueError(f"--listen {text}: the port must be a number 0..65535, got {port_s!r}")
     return host, int(port_s)
+
+
+def _digits(text: str) -> bool:
+    """True for a non-empty run of ASCII digits (str.isdigit also takes '²', which int() refuses)."""
+    return text.isascii() and text.isdigit()
 
 
 class _Connection:
@@ -89,7 +95,12 @@ class _Connection:
         self._sub_stop = threading.Event()
 
     def send(self, obj: dict) -> bool:
-        data = (json.dumps(obj, allow_nan=False) + "\n").encode()
+        try:
+            text = json.dumps(obj, allow_nan=False)
+        except (TypeError, ValueError) as exc:       # a defect must not end the connection: say so
+            self.server.controller.counters.add("json_internal_errors")
+            text = json.dumps({"ok": False, "error": f"internal error: the reply is not JSON ({exc})"})
+        data = (text + "\n").encode()
         with self.write_lock:
             if not self.open:
                 return False
@@ -262,14 +273,18 @@ class JsonLinesServer:
             return None
         try:
             msg = json.loads(text)
-        except (json.JSONDecodeError, RecursionError) as exc:
-            reason = f"{exc.msg} at column {exc.colno}" if isinstance(exc, json.JSONDecodeError) else "nested too deeply"
+        except (ValueError, RecursionError) as exc:     # ValueError also: an integer too long to read
+            if isinstance(exc, json.JSONDecodeError):
+                reason = f"{exc.msg} at column {exc.colno}"
+            else:
+                reason = "nested too deeply" if isinstance(exc, RecursionError) else str(exc).split(";")[0]
             return self._bad(f"not JSON ({reason})")
         if not isinstance(msg, dict):
             return self._bad(f"expected a JSON object, got {type(msg).__name__}")
         ident = msg.get("id")
-        if ident is not None and not isinstance(ident, (str, int, float, bool)):
-            return self._bad("id: expected a string or a number")
+        if ident is not None and (not isinstance(ident, (str, int, float, bool)) or
+                                  isinstance(ident, float) and not math.isfinite(ident)):
+            return self._bad("id: expected a string or a finite number")
         cmd = msg.get("cmd")
         if not isinstance(cmd, str) or cmd not in COMMANDS:
             known = ", ".join(COMMANDS)
@@ -311,8 +326,9 @@ class JsonLinesServer:
         if cmd == "subscribe":
             rate = msg.get("rate_hz", DEFAULT_SUBSCRIBE_HZ)
             top = float(c.config.rate_hz)
-            if isinstance(rate, bool) or not isinstance(rate, (int, float)) or not math.isfinite(rate) or not 0 < rate <= top:
-                raise ValueError(f"rate_hz must be a number in (0, {top:g}] (the control rate), got {rate!r}")
+            if isinstance(rate, bool) or not isinstance(rate, (int, float)) or not MIN_SUBSCRIBE_HZ <= rate <= top:
+                raise ValueError(f"rate_hz must be a number in [{MIN_SUBSCRIBE_HZ:g}, {top:g}] (the control rate), "
+                                 f"got {rate!r}")
             conn.subscribe(float(rate))
             return {"rate_hz": float(rate)}
         conn.unsubscribe()

@@ -131,6 +131,8 @@ class MavlinkGimbal:
                         self._send_periodic(kind)
                     except RigFault:
                         pass                         # no status yet (the loop ended before its first tick)
+                    except Exception:                # a defect must not end the device: count it, serve on
+                        self.controller.counters.add("mavlink_internal_errors")
                     self._due[kind] = max(self._due[kind] + period, now)
             wait = max(0.0, min(self._due[k] for k in self.periods if self.periods[k] > 0) - time.monotonic())
             try:
@@ -433,10 +435,18 @@ class MavlinkGimbal:
                 return sender                            # the sender itself
             if s == -3:
                 return (0, 0) if current == sender else current   # release if the sender is in control
-            return (max(0, s), max(0, c))
+            if not (0 <= s <= 255 and 0 <= c <= 255):
+                raise ValueError("CONFIGURE: a system or component id outside 0..255")
+            return (s, c)
 
-        self.primary = pick(p[0], p[1], self.primary)
-        self.secondary = pick(p[2], p[3], self.secondary)
+        try:
+            primary = pick(p[0], p[1], self.primary)
+            secondary = pick(p[2], p[3], self.secondary)
+        except ValueError:
+            self._malformed()
+            self._ack(msg, M.MAV_RESULT_DENIED)
+            return
+        self.primary, self.secondary = primary, secondary
         if self.primary[0]:
             self.no_manager = False
         self._ack(msg, M.MAV_RESULT_ACCEPTED)

@@ -44,12 +44,12 @@ def open_connection(url: str, sysid: int = DEFAULT_SYSID, compid: int = DEFAULT_
     device, baud = url.strip(), 115200
     if device.startswith(_URL_PREFIXES):
         host, _, port = device.split(":", 1)[1].rpartition(":")
-        if not host or not port.isdigit() or not 0 < int(port) <= 65535:
+        if not host or not (port.isascii() and port.isdigit()) or not 0 < int(port) <= 65535:
             raise MavlinkError(f"--mavlink {url}: expected {device.split(':', 1)[0]}:HOST:PORT")
     elif device.startswith("/dev/") or device.upper().startswith("COM"):
         if "," in device:
             device, _, baud_s = device.partition(",")
-            if not baud_s.isdigit() or int(baud_s) <= 0:
+            if not (baud_s.isascii() and baud_s.isdigit()) or int(baud_s) <= 0:
                 raise MavlinkError(f"--mavlink {url}: the baud rate after ',' must be a positive integer")
             baud = int(baud_s)
     else:

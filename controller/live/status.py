@@ -76,7 +76,8 @@ class Status:
         def vec(v, deg=False):
             if v is None:
                 return None
-            a = np.degrees(v) if deg else np.asarray(v)
+            with np.errstate(over="ignore"):         # a rate past the largest float in degrees: null
+                a = np.degrees(v) if deg else np.asarray(v)
             return [_num(x) for x in a.tolist()]
         return {
             "t": round(self.t, 6), "mode": self.mode, "q": vec(self.q), "theta_deg": vec(self.theta, True),

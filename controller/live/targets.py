@@ -12,6 +12,7 @@ from numbers import Real
 
 import numpy as np
 
+from controller.planner.rates import MAX_PAYLOAD_RATE
 from controller.rotation import RotationError, quat_from_euler, quat_from_hpr, quat_from_matrix, quat_normalize
 from controller.rotation import look_at as look_at_direction
 
@@ -28,7 +29,10 @@ def numbers(value, shape: tuple[int, ...], name: str) -> np.ndarray:
         if not dims:
             if isinstance(v, bool) or not isinstance(v, Real):
                 raise ValueError(f"{name}: expected numbers, got {type(v).__name__} {v!r}")
-            return float(v)
+            try:
+                return float(v)
+            except OverflowError:                  # an integer past the largest float
+                raise ValueError(f"{name}: expected finite numbers, got an integer too large for a float") from None
         if isinstance(v, np.ndarray):
             v = v.tolist()
         if not isinstance(v, (list, tuple)) or len(v) != dims[0]:
@@ -86,9 +90,13 @@ def orientation(*, quat=None, euler=None, seq=None, hpr=None, look_at=None, matr
 
 def angular_velocity(omega, degrees: bool = False) -> np.ndarray:
     """Payload angular velocity (3,) [rad/s] in the base frame from ``omega`` (deg/s if
-    ``degrees``); ValueError when it is not three finite numbers."""
+    ``degrees``); ValueError when it is not three finite numbers of at most MAX_PAYLOAD_RATE."""
     if not isinstance(degrees, bool):
         raise ValueError(f"degrees: expected true or false, got {degrees!r}")
     w = numbers(omega, (3,), "omega")
-    return np.radians(w) if degrees else w
+    w = np.radians(w) if degrees else w
+    if np.abs(w).max() > MAX_PAYLOAD_RATE:
+        top = f"{np.degrees(MAX_PAYLOAD_RATE):.0f} deg/s" if degrees else f"{MAX_PAYLOAD_RATE:g} rad/s"
+        raise ValueError(f"omega: at most {top} about each axis, got {np.array2string(np.asarray(omega, float), precision=6)}")
+    return w
 

@@ -35,7 +35,7 @@ from controller.planner.endpoints import POSITION_TOL, End, choose_end, overshoo
 from controller.planner.joint_trajectory import JointTrajectory
 from controller.planner.pose import Pose
 from controller.planner.profiles import PLAN_FRACTION, Profiles, Segments, brake_distance, extrema
-from controller.planner.rates import EXACT, ROLL_LIMITED, joint_rates
+from controller.planner.rates import EXACT, MAX_PAYLOAD_RATE, ROLL_LIMITED, joint_rates
 from controller.planner.report import plan_report
 
 __all__ = ["JointState", "OnlinePlan", "OnlinePlanner", "retarget", "sampled", "RATE_EPS", "RETARGET_RATE_HZ"]
@@ -199,7 +199,7 @@ class OnlinePlanner:
         ValueError naming the argument for malformed input."""
         st = _check_state(state)
         q = _check_quat(target_q, "target_q")
-        w = _check_vector(omega, "omega") if omega is not None else None
+        w = _check_rate(omega) if omega is not None else None
         sols = self.pose.inverse(q)
         notes, clamped, theta_c = [], False, None
         if not _any_fits(sols, self._lo, self._hi):
@@ -271,7 +271,7 @@ class OnlinePlanner:
         rig with a boresight), reached jerk-limited; each joint brakes to rest at a stop it runs
         towards. J changes as the joints move: re-plan every tick to keep following omega."""
         st = _check_state(state)
-        w = _check_vector(omega, "omega")
+        w = _check_rate(omega)
         rates, how = joint_rates(self.pose, st[0], w, self.profiles.vmax)
         rates = [r if abs(r) > RATE_EPS else 0.0 for r in rates]
         notes = []
@@ -384,6 +384,13 @@ def _any_fits(solutions, lo, hi) -> bool:
 
 
 # --- input checks (ValueError naming the argument) ---------------------------------------------------
+
+
+def _check_rate(omega) -> list:
+    w = _check_vector(omega, "omega")
+    if max(abs(w[0]), abs(w[1]), abs(w[2])) > MAX_PAYLOAD_RATE:
+        raise ValueError(f"omega: at most {MAX_PAYLOAD_RATE:g} rad/s about each axis, got {w}")
+    return w
 
 
 def _check_vector(x, name: str) -> list:

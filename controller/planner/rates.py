@@ -12,13 +12,17 @@ import math
 
 from controller.planner.pose import Pose, cross, dot, unit
 
-__all__ = ["joint_rates", "EXACT", "ROLL_LIMITED", "RATE_LIMITED", "DAMPING"]
+__all__ = ["joint_rates", "EXACT", "ROLL_LIMITED", "RATE_LIMITED", "DAMPING", "MAX_PAYLOAD_RATE"]
 
 EXACT, ROLL_LIMITED, RATE_LIMITED = "exact", "roll limited", "rate limited"
 # Relative damping of the scaled inverse (a fraction of the task's rms singular value): it only
 # acts when the rate cannot be followed exactly, and bounds the joint rates near the lock.
 DAMPING = 0.05
 _TINY = 1e-300
+# [rad/s] the largest payload rate per axis a target may ask for: far past every servo (a few
+# rad/s), and small enough that rounding (1e-16 of it) stays far below a joint's rate; a larger
+# one is refused, as a rate of 1e18 rad/s made a roll of rounding size a full-rate turn
+MAX_PAYLOAD_RATE = 1000.0
 
 
 def joint_rates(pose: Pose, theta, omega, vmax):

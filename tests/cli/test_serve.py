@@ -209,11 +209,18 @@ def _busy_port():
     (["--record", "/proc/self/nope/rec.csv"], "--record"),
     (["--record", "out/serve.txt"], ".csv or .mcap"),
     (["--listen", "127.0.0.1:{busy}"], "cannot listen"),
+    (["--listen", "127.0.0.1:\u00b2"], "--listen"),                  # a digit int() does not read
+    (["--mavlink", "udpin:127.0.0.1:\u00b2"], "--mavlink"),
+    (["--mavlink", "/dev/ttyS0,\u00b2"], "baud rate"),
+    (["--listen", "127.0.0.1:{free}", "--web", "127.0.0.1:{free}"], "--web 127.0.0.1:"),   # one port for both
 ])
 def test_bad_options_exit_2_before_anything_reaches_a_servo(emulated, capsys, args, needle):
     busy = _busy_port()
+    free = _busy_port()
+    free_port = free.getsockname()[1]
+    free.close()
     try:
-        args = [a.replace("{busy}", str(busy.getsockname()[1])) for a in args]
+        args = [a.replace("{busy}", str(busy.getsockname()[1])).replace("{free}", str(free_port)) for a in args]
         code = main(["--port", emulated.port, "serve", *args])
     finally:
         busy.close()

@@ -81,7 +81,7 @@ def test_parse_listen():
     assert parse_listen(":9000") == ("127.0.0.1", 9000)
     assert parse_listen("9000") == ("127.0.0.1", 9000)
     assert parse_listen("localhost") == ("localhost", 8765)
-    for bad in ("host:port", "1.2.3.4:70000", "", "a:b:c"):
+    for bad in ("host:port", "1.2.3.4:70000", "", "a:b:c", "127.0.0.1:\u00b2"):
         with pytest.raises(ValueError):
             parse_listen(bad)
 
@@ -135,7 +135,14 @@ BAD_LINES = [
     (b'{"cmd": "rate"}\n', "omega"),
     (b'{"cmd": "rate", "omega": [0, 0, 1e999]}\n', "finite"),
     (b'{"cmd": "rate", "omega": {"z": 1}}\n', "omega"),
+    (b'{"cmd": "rate", "omega": [0, 0, 1e308]}\n', "omega: at most 1000 rad/s"),
+    (b'{"cmd": "rate", "omega": [0, 60000, 0], "degrees": true}\n', "omega: at most 57296 deg/s"),
     (b'{"cmd": "status", "id": [1]}\n', "id"),
+    (b'{"cmd": "point", "hpr": [90, 0, 0], "degrees": true, "id": NaN}\n', "id: expected a string or a finite"),
+    (b'{"cmd": "home", "id": 1e999}\n', "id: expected a string or a finite"),
+    (b'{"cmd": "point", "quat": [1' + b"0" * 400 + b', 0, 0, 0]}\n', "too large for a float"),
+    (b'{"cmd": "point", "quat": [1' + b"0" * 5000 + b', 0, 0, 0]}\n', "not JSON"),
+    (b'{"cmd": "subscribe", "rate_hz": 1e-12}\n', "rate_hz"),
     (b'{"cmd": "subscribe", "rate_hz": 0}\n', "rate_hz"),
     (b'{"cmd": "subscribe", "rate_hz": "fast"}\n', "rate_hz"),
     (b"[" * 100_000 + b"\n", "longer than"),

@@ -307,6 +307,15 @@ def test_the_manager_messages(device, controller):
     assert euler_deg(fr.mav_from_rig(st.q)) == pytest.approx([0, 5, -25], abs=0.5)
     client.mav.gimbal_manager_set_pitchyaw_send(1, 154, 0, 3, 0.3, 0.3, NAN, NAN)   # another gimbal's (device id 3)
 
+    # ids a status cannot carry (a byte each): refused, the manager's status keeps coming as it was
+    client.mav.command_long_send(1, 154, M.MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE, 0, 1000, 1000, -1, -1, 0, 0, 0)
+    assert client.ack(M.MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE, "ids 1000").result == M.MAV_RESULT_DENIED
+    after = client.wait(client.of_type("GIMBAL_MANAGER_STATUS", lambda m: m.time_boot_ms > status.time_boot_ms + 100),
+                        "GIMBAL_MANAGER_STATUS after a refused CONFIGURE")
+    assert after.primary_control_sysid == 0
+    client.request(M.MAVLINK_MSG_ID_GIMBAL_MANAGER_STATUS)
+    assert client.ack(M.MAV_CMD_REQUEST_MESSAGE).result == M.MAV_RESULT_ACCEPTED
+
     # someone else takes primary control: our commands are refused
     client.mav.command_long_send(1, 154, M.MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE, 0, 42, 1, -1, -1, 0, 0, 0)
     assert client.ack(M.MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE).result == M.MAV_RESULT_ACCEPTED

@@ -21,6 +21,7 @@ from controller.kinematics import UnreachableError
 from controller.planner import Limits, Planner
 from controller.planner.online import JointState, OnlinePlan, OnlinePlanner
 from controller.planner.profiles import PLAN_FRACTION
+from controller.planner.rates import MAX_PAYLOAD_RATE
 from controller.rotation import angle_between, quat_apply, quat_from_axis_angle, quat_from_euler, quat_multiply
 
 RIGS = ("config/camera_gimbal.toml", "config/attitude_rig.toml")
@@ -309,6 +310,31 @@ def test_rate_replan_properties(name, where, speed, omega, lock):
     plan = online.to_rate(state, omega)
     check_plan(rig, plan, state, None, omega, label="hypothesis rate")
     _check_rates_follow(rig, online, th, np.array(omega), plan.target_theta_dot)
+
+
+@settings(max_examples=150, deadline=None)
+@given(name=st.sampled_from(["camera-gimbal", "attitude-rig"]), yaw=st.floats(-1.0, 1.0),
+       rate=st.floats(1e-3, MAX_PAYLOAD_RATE), sign=st.sampled_from([-1.0, 1.0]))
+def test_a_yaw_rate_up_to_the_largest_allowed_turns_only_the_yaw_joint(name, yaw, rate, sign):
+    """With roll and pitch at 0 a payload rate about the base's z axis is the yaw joint's alone,
+    however fast (up to MAX_PAYLOAD_RATE): no rounding of it reaches the other joints, and a rate
+    past that bound is refused, naming omega (a yaw rate of 1e308 rad/s overflowed the rate solve
+    and drove the camera's roll and pitch to their stops; one of 1e18 rad/s turned a rounding
+    error into a full-rate roll)."""
+    rig, online = _cached(name)
+    lim = rig.limits
+    lo, hi = max(lim.low[0], -2 * np.pi), min(lim.high[0], 2 * np.pi)
+    state = JointState(np.array([lo + (yaw + 1) / 2 * (hi - lo), 0.0, 0.0]), np.zeros(3), np.zeros(3))
+    with np.errstate(all="raise"):
+        rates = online.to_rate(state, np.array([0.0, 0.0, sign * rate])).target_theta_dot
+    assert np.all(np.abs(rates) <= lim.velocity * PLAN_FRACTION * (1 + 1e-12)), rates
+    assert np.abs(rates[1:]).max() <= 1e-12 * lim.velocity.max(), rates
+    assert rates[0] * sign > 0 or abs(rates[0]) <= 1e-12, rates
+    for too_fast in (np.nextafter(MAX_PAYLOAD_RATE, np.inf), 1e18, 1e308):
+        with pytest.raises(ValueError, match="omega: at most"):
+            online.to_rate(state, np.array([0.0, 0.0, sign * too_fast]))
+        with pytest.raises(ValueError, match="omega: at most"):
+            online.to_orientation(state, np.array([1.0, 0.0, 0.0, 0.0]), omega=np.array([0.0, sign * too_fast, 0.0]))
 
 
 # --- rates ----------------------------------------------------------------------------------------
