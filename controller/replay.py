@@ -44,15 +44,15 @@ class ReplayOutcome:
     exit_reason: str
 
 
-def plan_log(cfg, window, note=None) -> tuple[JointTrajectory, PlanReport]:
+def plan_log(cfg, window, note=None, start_theta=None) -> tuple[JointTrajectory, PlanReport]:
     """The joint trajectory of a LogWindow on the rig `cfg` (Planner.follow from its first
-    sample, on the window's clock; the report's max_exact_speed is relative to that clock, searched
-    up to the log's own pace). `note(text)` is told what is being planned. PlanError naming the
-    file otherwise."""
+    sample, on the window's clock, from rest at the joint angles `start_theta` (3,) rad if given;
+    the report's max_exact_speed is relative to that clock, searched up to the log's own pace).
+    `note(text)` is told what is being planned. PlanError naming the file otherwise."""
     if note is not None:
         note(f"planning {len(window.t)} samples ({window.t[-1]:.1f} s) ...")
     try:
-        return Planner.from_config(cfg).follow(window.t, window.q, start_theta=None,
+        return Planner.from_config(cfg).follow(window.t, window.q, start_theta=start_theta,
                                                max_speed=1.0 / getattr(window, "speed", 1.0))
     except UnreachableError as exc:
         raise PlanError(f"{window.log.path}: unreachable attitude on {cfg.name}: {exc}") from None
@@ -60,13 +60,13 @@ def plan_log(cfg, window, note=None) -> tuple[JointTrajectory, PlanReport]:
         raise PlanError(f"{window.log.path}: cannot plan: {exc}") from None
 
 
-def auto_speed(cfg, window, note=None):
+def auto_speed(cfg, window, note=None, start_theta=None):
     """`--speed auto`: the window at the speed it plays exactly (its max exact speed on the rig
     `cfg`, AUTO_SPEED_MARGIN of it below 1), with that max exact speed [x real time] and the plan
-    at it. PlanError with a one-line reason when that would be below MIN_AUTO_SPEED.
-    Returns (window, max_exact_speed, (JointTrajectory, PlanReport))."""
+    at it (from `start_theta`, as plan_log). PlanError with a one-line reason when that would be
+    below MIN_AUTO_SPEED. Returns (window, max_exact_speed, (JointTrajectory, PlanReport))."""
     own = window.at_speed(1.0)
-    traj, plan = plan_log(cfg, own, note)
+    traj, plan = plan_log(cfg, own, note, start_theta)
     best = float(plan.max_exact_speed)
     if best < MIN_AUTO_SPEED:
         note_ = next((n for n in plan.notes if n.startswith("max exact speed ")), "")
@@ -78,7 +78,7 @@ def auto_speed(cfg, window, note=None):
     chosen = own.at_speed(AUTO_SPEED_MARGIN * best)
     if note is not None:
         note(f"max exact speed {best:.3f}: playing at {chosen.speed:.3f} x real time")
-    return chosen, best, plan_log(cfg, chosen, note)
+    return chosen, best, plan_log(cfg, chosen, note, start_theta)
 
 
 def lead_in(cfg, start, traj: JointTrajectory) -> JointTrajectory | None:

@@ -35,8 +35,9 @@ def register(sub, parents) -> None:
     add_target(p, required=False)
     p.add_argument("--log", default=None, help="plan this attitude log instead of a target")
     add_log_options(p)
-    p.add_argument("--from", dest="start", nargs=3, type=float, default=None, metavar=("J1", "J2", "J3"),
-                   help="start joint angles (default 0 0 0)")
+    p.add_argument("--from", dest="start_theta", nargs=3, type=float, default=None, metavar=("J1", "J2", "J3"),
+                   help="start at rest at these joint angles (default: 0 0 0 for a target; for a log, its first "
+                        "sample's own)")
     p.add_argument("--out", default=None, help="joint trajectory CSV to write (t_s, rad, rad/s, rad/s^2)")
     p.add_argument("--plot", default=None, help="PNG plot of the joint trajectory against the limits")
     p.set_defaults(handler=cmd_plan)
@@ -44,6 +45,11 @@ def register(sub, parents) -> None:
     p = sub.add_parser("home", parents=parents, help="move every joint to 0 (inside its limits)")
     add_outputs(p, render=False)
     p.set_defaults(handler=cmd_home)
+
+
+# add_log_options' options and their defaults: given with a target instead of --log, they are refused
+LOG_OPTION_DEFAULTS = {"format": "auto", "topic": None, "columns": None, "speed": 1.0, "start": None, "end": None,
+                       "yaw_origin": "first"}
 
 
 def _plan_move(cfg, start, q):
@@ -97,21 +103,28 @@ def cmd_plan(args, cfg, out) -> int:
             with command_errors(cfg.bus.port):
                 check_writable(option, path)
     speed = 1.0
+    start = None
+    if args.start_theta is not None:
+        start = np.array(args.start_theta, dtype=float)
+        start = start if args.rad else np.radians(start)
+        if not np.all(np.isfinite(start)) or not cfg.limits.contains(start):
+            raise BadInput(f"--from {' '.join(f'{v:g}' for v in args.start_theta)}: outside the joint limits of "
+                           f"{cfg.name}")
     if args.log is not None:
         window = log_window(args, args.log)
         with command_errors(cfg.bus.port):
             if args.speed == "auto":
-                window, best, (traj, report) = auto_speed(cfg, window, Progress(not args.json, "plan").note)
+                window, best, (traj, report) = auto_speed(cfg, window, Progress(not args.json, "plan").note, start)
             else:
-                traj, report = plan_log(cfg, window, Progress(not args.json, "plan").note)
+                traj, report = plan_log(cfg, window, Progress(not args.json, "plan").note, start)
         dropped, speed = window.dropped, window.speed
     else:
+        given = [f"--{k.replace('_', '-')}" for k, default in LOG_OPTION_DEFAULTS.items() if getattr(args, k) != default]
+        if given:
+            raise BadInput(f"plan: {', '.join(given)} {'applies' if len(given) == 1 else 'apply'} to --log only "
+                           "(a target is planned from --from)")
         check_reachable(cfg, q)
-        start = np.zeros(3) if args.start is None else np.array(args.start, dtype=float)
-        start = start if args.rad else np.radians(start)
-        if not cfg.limits.contains(start):
-            raise BadInput(f"--from {' '.join(f'{v:g}' for v in args.start)}: outside the joint limits of {cfg.name}")
-        traj, report = _plan_move(cfg, start, q)
+        traj, report = _plan_move(cfg, np.zeros(3) if start is None else start, q)
         dropped = 0
     figures = summary(cfg, None, None, [traj], dropped, "planned", report, speed=speed)
     if args.log is not None:

@@ -5,6 +5,7 @@ means "execute it"), so the readers are constructed directly.
 """
 from __future__ import annotations
 
+import math
 from collections import Counter
 from pathlib import Path
 
@@ -16,6 +17,16 @@ from controller.logs.common import FRAME_NED, LogError, RawAttitude, describe_ex
 # EKF quaternions, best first (XKQ: EKF3 with a core field C; XKQ1: EKF3 core 1; NKQ*: EKF2).
 DATAFLASH_QUAT_TYPES = ("XKQ", "XKQ1", "NKQ1", "NKQ")
 DATAFLASH_EULER_TYPE = "ATT"
+
+
+def _number(msg, name: str) -> float:
+    """Field `name` of a DataFlash message as a float; NaN where a damaged text log holds no number
+    there (DFReader converts a text log's fields only when they are first read): that sample is
+    then dropped and counted, as one with a NaN quaternion or time."""
+    try:
+        return float(getattr(msg, name))
+    except (TypeError, ValueError, OverflowError, AttributeError):
+        return math.nan
 
 
 def _open_dataflash(path: Path):
@@ -58,14 +69,16 @@ def read_dataflash(path: Path) -> RawAttitude:
         msgs = found[name]
         if not msgs:
             continue
-        if hasattr(msgs[0], "C"):
-            cores = Counter(int(m.C) for m in msgs)
-            core = min(cores)
-            if len(cores) > 1:
-                notes.append(f"{name}: EKF cores {sorted(cores)} present; used core {core}")
-            msgs = [m for m in msgs if int(m.C) == core]
-        t = np.array([m.TimeUS for m in msgs], dtype=np.float64) * 1e-6
-        q = np.array([[m.Q1, m.Q2, m.Q3, m.Q4] for m in msgs], dtype=np.float64)
+        if "C" in msgs[0].get_fieldnames():
+            core_of = [_number(m, "C") for m in msgs]
+            cores = Counter(int(c) for c in core_of if math.isfinite(c))
+            if cores:  # (a message whose core cannot be read is no core's)
+                core = min(cores)
+                if len(cores) > 1:
+                    notes.append(f"{name}: EKF cores {sorted(cores)} present; used core {core}")
+                msgs = [m for m, c in zip(msgs, core_of) if c == core]
+        t = np.array([_number(m, "TimeUS") for m in msgs], dtype=np.float64) * 1e-6
+        q = np.array([[_number(m, f) for f in ("Q1", "Q2", "Q3", "Q4")] for m in msgs], dtype=np.float64)
         notes.append(f"used {name} (EKF quaternion Q1..Q4, Q1 = w, FRD->NED); time from TimeUS (µs)")
         if found[DATAFLASH_EULER_TYPE]:
             notes.append("ATT also present (includes AHRS trim; may differ by a few degrees)")
@@ -75,8 +88,8 @@ def read_dataflash(path: Path) -> RawAttitude:
     msgs = found[DATAFLASH_EULER_TYPE]
     if not msgs:
         raise LogError(f"{path}: no attitude in this DataFlash log (none of {', '.join(wanted)} messages)")
-    t = np.array([m.TimeUS for m in msgs], dtype=np.float64) * 1e-6
-    ypr_deg = np.array([[m.Yaw, m.Pitch, m.Roll] for m in msgs], dtype=np.float64)
+    t = np.array([_number(m, "TimeUS") for m in msgs], dtype=np.float64) * 1e-6
+    ypr_deg = np.array([[_number(m, f) for f in ("Yaw", "Pitch", "Roll")] for m in msgs], dtype=np.float64)
     finite = np.all(np.isfinite(ypr_deg), axis=1)
     q = np.full((len(msgs), 4), np.nan)
     if np.any(finite):

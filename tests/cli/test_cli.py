@@ -205,6 +205,19 @@ def test_plan_writes_a_trajectory_csv_and_plot_without_a_bus(tmp_path, capsys):
     assert plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+def test_plan_of_a_log_starts_from_the_joint_angles_of_from(shared_logs, tmp_path, capsys):
+    # (--from once shared its name with the log's --start: with --log it was an internal error)
+    log = str(shared_logs / "px4" / "pyulog_sample_log_small.ulg")
+    out_csv = tmp_path / "from.csv"
+    code, out, err = _run(capsys, ["plan", "--log", log, "--end", "2", "--from", "30", "10", "5", "--out", str(out_csv)])
+    assert code == 0, err
+    first = np.loadtxt(out_csv, delimiter=",", skiprows=1)[0]
+    assert np.degrees(first[1:4]) == pytest.approx([30, 10, 5], abs=1e-6)  # (the CSV keeps 9 digits)
+    assert np.all(first[4:10] == 0)                          # from rest
+    code, out, err = _run(capsys, ["plan", "--hpr", "10", "0", "0", "--start", "3", "--end", "4"])
+    assert code == 2 and _one_line_error(err) == "gimbal: plan: --start, --end apply to --log only (a target is planned from --from)"
+
+
 def test_dry_run_replay_plans_and_moves_nothing(shared_logs, emulated, capsys, tmp_path):
     png = tmp_path / "plan.png"
     code, out, err = _run(capsys, ["--port", emulated.port, "--json", "replay",

@@ -206,6 +206,20 @@ def test_dataflash_att_fallback_degrees_and_0_360_yaw(tmp_path):
     assert (yaw, pitch, roll) == pytest.approx((10.0, -20.0, 10.0))  # NED yaw 350 = -10 -> rig +10
 
 
+def test_a_text_dataflash_log_with_unreadable_fields_drops_those_samples(tmp_path):
+    # a text log (.log) keeps its fields as text until read: a damaged one may hold no number there
+    rows = [f"XKQ, {1_000_000 + 10_000 * i}, 0, {np.cos(0.01 * i):.9f}, 0, 0, {np.sin(0.01 * i):.9f}" for i in range(40)]
+    rows[7] = rows[7].replace(", 0, 0,", ", abc, 0,", 1)           # Q2 not a number
+    rows[20] = "XKQ, 1200000, nan, 1, 0, 0, 0"                       # the core field C (an integer) not one
+    path = tmp_path / "damaged.log"
+    path.write_text("FMT, 128, 89, FMT, BBnNZ, Type,Length,Name,Format,Columns\n"
+                    "FMT, 129, 31, XKQ, QBffff, TimeUS,C,Q1,Q2,Q3,Q4\n" + "\n".join(rows) + "\n")
+    log = read_attitude_log(path)
+    check_invariants(log)
+    assert len(log) == 38 and log.dropped == 1           # the NaN Q2 dropped; the core-less one is no core's
+    assert log.duration == pytest.approx(0.39)
+
+
 def test_dataflash_without_attitude_is_an_error(tmp_path):
     rows = [("BARO", "Qf", "TimeUS,Alt", (1000 * i, 1.0)) for i in range(5)]
     path = tmp_path / "baro_only.bin"
