@@ -14,7 +14,7 @@ from controller.logs import FORMATS, LogError, LogWindow, read_log_window
 from controller.rotation import RotationError, look_at, quat_from_euler, quat_from_hpr, quat_normalize
 
 __all__ = ["PROJECT_ROOT", "resolve_config", "add_target", "target_quat", "check_reachable", "add_log_options",
-           "log_window", "add_outputs"]
+           "log_window", "add_outputs", "ALLOW_TRUNCATED_HELP"]
 
 PROJECT_ROOT = Path(__file__).resolve().parents[2]
 
@@ -103,6 +103,12 @@ def add_log_options(p) -> None:
     p.add_argument("--end", type=float, default=None, help="to this log time [s from its first sample]")
     p.add_argument("--yaw-origin", choices=("first", "absolute"), default="first",
                    help="'first': the first sample is yaw 0 (default); 'absolute': the log's own heading")
+    p.add_argument("--allow-truncated", action="store_true", help=ALLOW_TRUNCATED_HELP)
+
+
+# (validate takes the same option)
+ALLOW_TRUNCATED_HELP = ("read a log cut off while it was written (a ULog or CSV whose last record is "
+                        "incomplete: a crash, a pulled card): its complete records before the cut")
 
 
 def _speed(text: str):
@@ -124,7 +130,8 @@ def log_window(args, path) -> LogWindow:
     speed = 1.0 if args.speed == "auto" else args.speed
     try:
         return read_log_window(path, format=args.format, topic=args.topic, columns=args.columns,
-                               yaw_origin=args.yaw_origin, start=args.start, end=args.end, speed=speed)
+                               yaw_origin=args.yaw_origin, start=args.start, end=args.end, speed=speed,
+                               allow_truncated=args.allow_truncated)
     except LogError as exc:
         raise BadInput(str(exc).splitlines()[0] if str(exc) else f"{path}: cannot read") from None
 

@@ -49,7 +49,7 @@ def register(sub, parents) -> None:
 
 # add_log_options' options and their defaults: given with a target instead of --log, they are refused
 LOG_OPTION_DEFAULTS = {"format": "auto", "topic": None, "columns": None, "speed": 1.0, "start": None, "end": None,
-                       "yaw_origin": "first"}
+                       "yaw_origin": "first", "allow_truncated": False}
 
 
 def _plan_move(cfg, start, q):

@@ -24,12 +24,13 @@ import os
 import sys
 from pathlib import Path
 
-from controller.cli.inputs import resolve_config
+from controller.cli.inputs import ALLOW_TRUNCATED_HELP, resolve_config
 from controller.cli.output import BadInput
 from controller.logs import FORMATS
 from controller.session import SessionError, check_writable
 from controller.validate import (AUTO_SPEED, DEFAULT_CASE_TIMEOUT_S, LOCAL, LogOptions, Thresholds, ValidateError,
-                                 case_line, json_object, junit_xml, make_cases, markdown_summary, open_engine, validate)
+                                 case_line, json_object, junit_xml, local_jobs, make_cases, markdown_summary, open_engine,
+                                 validate)
 
 __all__ = ["register", "cmd_validate"]
 
@@ -63,6 +64,7 @@ def register(sub, parents) -> None:
     p.add_argument("--end", type=float, default=None, help="to this log time [s from its first sample]")
     p.add_argument("--yaw-origin", choices=("first", "absolute"), default="first",
                    help="'first': the first sample is yaw 0 (default); 'absolute': the log's own heading")
+    p.add_argument("--allow-truncated", action="store_true", help=ALLOW_TRUNCATED_HELP)
     for flag, what in (("--max-rms", "RMS"), ("--max-p99", "99th percentile"), ("--max-max", "largest")):
         p.add_argument(flag, type=_degrees, default=None, metavar="DEG",
                        help=f"fail a case whose {what} following error (attitude error outside the "
@@ -153,13 +155,17 @@ def cmd_validate(args, cfg, out) -> int:
     try:
         thresholds = Thresholds(args.max_rms, args.max_p99, args.max_max)
         options = LogOptions(format=args.format, topic=args.topic, columns=args.columns, yaw_origin=args.yaw_origin,
-                             start=args.start, end=args.end, speed=args.speed)
+                             start=args.start, end=args.end, speed=args.speed,
+                             allow_truncated=args.allow_truncated)
         junit, summary = _output_path("--junit", args.junit), _output_path("--summary", args.summary)
         out_dir = _output_path("--out", args.out)
         configs = [resolve_config(c) for c in (args.configs or [args.config])]
         cases = make_cases(args.logs, configs, options, dry_run=args.dry_run, skip=[out_dir] if out_dir else ())
         # By default no more local workers than cases (one case runs here, without starting any).
-        jobs = args.jobs if args.jobs is not None or args.scheduler else min(os.cpu_count() or 1, len(cases))
+        # (nor more than cases when --jobs asks for more; past what this machine runs, refused)
+        jobs = args.jobs if args.jobs is not None or args.scheduler else os.cpu_count() or 1
+        if not args.scheduler:
+            jobs = local_jobs(jobs, len(cases))
         engine = open_engine(jobs, args.scheduler)
     except (ValidateError, ValueError) as exc:
         raise BadInput(str(exc)) from None

@@ -57,7 +57,7 @@ def read_ulog(path: Path, allow_truncated: bool = False) -> RawAttitude:
     if cut is not None:
         if not allow_truncated:
             raise LogError(f"{path}: byte {cut}: ULog truncated (the last message is cut off); "
-                           "pass allow_truncated=True to read the complete messages before it")
+                           "--allow-truncated (allow_truncated=True) reads the complete messages before it")
         notes.append(f"ULog truncated at byte {cut}: read the complete messages before it")
     if getattr(ulog, "file_corruption", False):
         notes.append("pyulog reports file corruption (damaged or truncated data was skipped)")

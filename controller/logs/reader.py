@@ -157,9 +157,9 @@ def detect_format(path: str | os.PathLike) -> str:
     """
     path = Path(path)
     if path.is_dir():
-        if (path / "metadata.yaml").is_file() or any(path.glob("*.db3")) or any(path.glob("*.mcap")):
+        if (path / "metadata.yaml").is_file():  # (a folder of .db3 or .mcap files without it is not a bag)
             return "rosbag"
-        raise LogError(f"{path}: a directory that is not a ROS 2 bag (no metadata.yaml, .db3 or .mcap)")
+        raise LogError(f"{path}: a directory that is not a ROS 2 bag (no metadata.yaml)")
     try:
         with path.open("rb") as fh:
             head = fh.read(4096)
@@ -218,8 +218,11 @@ def read_attitude_log(
         LogError: one line naming the file, the record/line where known, and the problem.
     """
     path = Path(path)
-    if not path.exists():
-        raise LogError(f"{path}: file not found")
+    try:
+        path.stat()
+    except OSError as exc:  # (not there, a link to nowhere or a loop of links, a folder we may not enter)
+        raise LogError(f"{path}: file not found" if isinstance(exc, FileNotFoundError)
+                       else f"{path}: cannot read: {exc.strerror or exc}") from None
     if format == "auto":
         fmt = detect_format(path)
     elif format in FORMATS:
@@ -279,8 +282,11 @@ def _finish(path: Path, fmt: str, raw: RawAttitude, source_frame: str) -> Attitu
     if bad_t:
         notes.append(f"dropped {bad_t} samples with a missing or NaN time")
     keep = good_q & good_t
-    if not np.any(keep):
+    if not np.any(good_q):
         raise LogError(f"{path}: {raw.what}: no valid quaternion in {n_total} samples (all missing, zero or NaN)")
+    if not np.any(keep):
+        raise LogError(f"{path}: {raw.what}: no valid time in {n_total} samples (every sample with a quaternion has a "
+                       "missing or NaN time)")
     index = np.flatnonzero(keep)
     t, q = t[index], q[index]
     q = rotation.quat_normalize(q)

@@ -105,6 +105,13 @@ def _override_map(path: Path, spec, keys: list[str], names: list[str]) -> tuple[
         if not hits:
             raise LogError(f"{path}: line 1: columns= names {want!r} for {role}, not in the header ({', '.join(names)})")
         mapping[role] = hits[0]
+    shared = {}
+    for role, index in mapping.items():
+        shared.setdefault(index, []).append(role)
+    twice = next((roles for roles in shared.values() if len(roles) > 1), None)
+    if twice:
+        name = names[mapping[twice[0]]] if mapping[twice[0]] < len(names) else str(mapping[twice[0]])
+        raise LogError(f"{path}: columns= gives column {name!r} several roles ({', '.join(twice)}); each role needs its own")
     return mapping, unit
 
 
@@ -193,7 +200,7 @@ def read_csv(path: Path, columns=None, allow_truncated: bool = False) -> RawAtti
                 break
             if position == len(data_lines) - 1:
                 raise LogError(f"{path}: line {n}: last line is short ({len(fields)} fields, need {widest + 1}): "
-                               "file cut off while writing? pass allow_truncated=True to ignore it")
+                               "file cut off while writing? --allow-truncated (allow_truncated=True) ignores it")
             raise LogError(f"{path}: line {n}: {len(fields)} fields, need at least {widest + 1} ({len(names)} in the header)")
         t_text.append(fields[mapping["t"]])
         row = []

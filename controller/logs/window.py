@@ -38,18 +38,22 @@ def _check_speed(speed) -> None:
 
 
 def read_log_window(path, *, format: str = "auto", topic=None, columns=None, yaw_origin: str = "first",
-                    start: float | None = None, end: float | None = None, speed: float = 1.0) -> LogWindow:
-    """Read the log at `path` (see read_attitude_log for format/topic/columns), apply the yaw
+                    start: float | None = None, end: float | None = None, speed: float = 1.0,
+                    allow_truncated: bool = False) -> LogWindow:
+    """Read the log at `path` (see read_attitude_log for format/topic/columns/allow_truncated), apply the yaw
     origin ("first" or "absolute"), keep [start, end] s from its first sample (None: its ends) and
     play it at `speed` x real time. Raises LogError with a one-line reason naming the file or the
     option that is wrong."""
     _check_speed(speed)
     try:
-        log = read_attitude_log(path, format=format, topic=topic, columns=columns)
+        log = read_attitude_log(path, format=format, topic=topic, columns=columns, allow_truncated=allow_truncated)
     except OSError as exc:
         raise LogError(str(exc).splitlines()[0] if str(exc) else f"{path}: cannot read") from None
     if len(log) == 0:
         raise LogError(f"{path}: no usable attitude samples")
+    if len(log) == 1 and log.non_increasing:
+        raise LogError(f"{path}: its time never increases: {log.non_increasing} of its samples are no later than "
+                       "the first (a log to play needs two or more in time order)")
     if len(log) == 1:
         raise LogError(f"{path}: only one usable attitude sample (a log to play needs two or more)")
     log = log.yaw_origin(yaw_origin)

@@ -8,7 +8,7 @@ worker can run.
 A file named on the command line is always a case (a log that cannot be read is that case's
 error, never the run's). In a folder, searched recursively, a file is a log when its name ends
 in a suffix a reader knows (controller.logs.EXTENSIONS) or its first bytes name a binary format
-(controller.logs.detect_format); a folder holding a ROS 2 bag (metadata.yaml, .db3, .mcap) is
+(controller.logs.detect_format); a folder holding a ROS 2 bag (its metadata.yaml) is
 one log. Hidden files and folders, and the run's own output folder, are skipped.
 """
 from __future__ import annotations
@@ -39,7 +39,7 @@ class LogOptions:
     """How every log of the run is read and played, as `gimbal replay` takes them: `format`
     ("auto" or one of controller.logs.FORMATS), `topic` (ROS bags), `columns` (CSV), `yaw_origin`
     ("first" or "absolute"), `start`/`end` [s from the log's first sample], `speed` (a multiple of
-    real time, or AUTO_SPEED)."""
+    real time, or AUTO_SPEED), `allow_truncated` (read a log cut off while written)."""
 
     format: str = "auto"
     topic: str | None = None
@@ -48,6 +48,7 @@ class LogOptions:
     start: float | None = None
     end: float | None = None
     speed: float | str = 1.0
+    allow_truncated: bool = False
 
     def check(self) -> None:
         """ValidateError naming the option when it cannot apply to any log."""
@@ -93,8 +94,11 @@ def find_logs(paths, skip=()) -> list[tuple[Path, str]]:
     found: list[Path] = []
     for given in paths:
         p = Path(given)
-        if not p.exists():
-            raise ValidateError(f"{given}: no such file or folder")
+        try:
+            p.stat()
+        except OSError as exc:
+            raise ValidateError(f"{given}: no such file or folder" if isinstance(exc, FileNotFoundError)
+                                else f"{given}: {exc.strerror or exc}") from None
         p = p.resolve()
         if p.is_file() or _is_bag_dir(p):
             logs = [p]

@@ -26,12 +26,15 @@ import warnings
 from controller.validate.cases import ValidateError
 from controller.validate.run import CaseRun, run_case, warm_up
 
-__all__ = ["open_engine", "InProcess", "DaskEngine", "MAX_TRIES", "LOCAL"]
+__all__ = ["open_engine", "local_jobs", "InProcess", "DaskEngine", "MAX_TRIES", "LOCAL", "WORKERS_PER_CPU"]
 
 # How many workers may die running one case before it is an error (clusters started here).
 MAX_TRIES = 3
 # The `scheduler` value that starts a Dask LocalCluster for the run.
 LOCAL = "local"
+# local worker processes per CPU at most (a case is one CPU-bound Python loop): more only thrash
+# the machine; a corpus that needs more workers runs on a Dask cluster (--scheduler ADDR)
+WORKERS_PER_CPU = 8
 
 
 class InProcess:
@@ -155,6 +158,16 @@ class DaskEngine:
         self.close()
 
 
+def local_jobs(jobs: int, cases: int) -> int:
+    """The local worker processes to start for `cases` cases when `jobs` are asked for: no more
+    than cases; ValidateError past WORKERS_PER_CPU per CPU of this machine."""
+    cpus = os.cpu_count() or 1
+    if jobs > WORKERS_PER_CPU * cpus:
+        raise ValidateError(f"--jobs {jobs}: at most {WORKERS_PER_CPU * cpus} local worker processes here "
+                            f"({WORKERS_PER_CPU} per CPU, {cpus} CPUs); more run on a Dask cluster (--scheduler ADDR)")
+    return max(1, min(jobs, cases))
+
+
 def open_engine(jobs: int | None = None, scheduler=None):
     """The engine for `jobs` / `scheduler`: scheduler None with jobs 1 runs in this process; with
     jobs N > 1 (default: the number of CPUs) on N local worker processes (a private Dask
@@ -164,6 +177,8 @@ def open_engine(jobs: int | None = None, scheduler=None):
     line) for bad usage or a scheduler that cannot be reached."""
     if jobs is not None and (not isinstance(jobs, int) or jobs < 1):
         raise ValidateError(f"--jobs {jobs}: expected a whole number >= 1")
+    if jobs is not None and scheduler in (None, LOCAL):
+        local_jobs(jobs, jobs)
     if scheduler is None:
         n = jobs or os.cpu_count() or 1
         return InProcess() if n == 1 else _local_cluster(n, dashboard=False)

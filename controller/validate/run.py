@@ -81,7 +81,7 @@ def run_case(case: Case, *, timeout_s: float | None = None, artifacts: bool = Fa
             auto = o.speed == AUTO_SPEED
             window = read_log_window(case.log, format=o.format, topic=o.topic, columns=o.columns,
                                      yaw_origin=o.yaw_origin, start=o.start, end=o.end,
-                                     speed=1.0 if auto else o.speed)
+                                     speed=1.0 if auto else o.speed, allow_truncated=o.allow_truncated)
             planned, best = None, None
             if auto:  # the log's max exact speed, measured at its own pace, and the plan at it
                 window, best, planned = auto_speed(cfg, window)

@@ -218,6 +218,17 @@ def test_plan_of_a_log_starts_from_the_joint_angles_of_from(shared_logs, tmp_pat
     assert code == 2 and _one_line_error(err) == "gimbal: plan: --start, --end apply to --log only (a target is planned from --from)"
 
 
+def test_a_log_cut_off_while_written_plays_up_to_its_cut_with_allow_truncated(shared_logs, tmp_path, capsys):
+    ulog = (shared_logs / "px4" / "pyulog_sample_log_small.ulg").read_bytes()
+    cut = _write(tmp_path, "crash.ulg", ulog[: len(ulog) // 2])
+    code, out, err = _run(capsys, ["plan", "--log", cut, "--end", "1"])
+    assert code == 2 and "--allow-truncated" in _one_line_error(err)
+    code, out, err = _run(capsys, ["--json", "plan", "--log", cut, "--end", "1", "--allow-truncated"])
+    assert code == 0 and json.loads(out.splitlines()[-1])["samples"] > 100, err
+    code, out, err = _run(capsys, ["validate", "--dry-run", "--jobs", "1", "--end", "1", "--allow-truncated", cut])
+    assert code == 0 and "1 passed" in out, (out, err)
+
+
 def test_dry_run_replay_plans_and_moves_nothing(shared_logs, emulated, capsys, tmp_path):
     png = tmp_path / "plan.png"
     code, out, err = _run(capsys, ["--port", emulated.port, "--json", "replay",

@@ -462,6 +462,8 @@ def test_csv_columns_override_and_time_unit_guessed_from_spacing(tmp_path):
     mapped = read_attitude_log(path, columns={"t": "clock", "qw": 4, "qx": "a", "qy": "b", "qz": "c", "unit": "us"})
     np.testing.assert_allclose(mapped.t, 2e-5 * np.arange(20))
     assert "not in the header" in assert_log_error(path, columns="clock,w,a,b,c")
+    # (one column in several roles once planned the time column as all four quaternion components)
+    assert "several roles (qx, qz)" in assert_log_error(path, columns="clock,d,a,b,a")
 
 
 def test_csv_drops_nan_and_zero_normalises_and_makes_signs_continuous(tmp_path):

@@ -61,6 +61,33 @@ def test_a_log_of_one_sample_says_so(tmp_path):
     assert "--start" not in str(err.value)
 
 
+@pytest.mark.parametrize("times, needle", [
+    (lambda n: np.arange(n)[::-1] * 0.05, r"time never increases: 100 of its samples are no later than the first"),
+    (lambda n: np.zeros(n), r"time never increases"),
+    (lambda n: np.full(n, np.nan), r"no valid time in 101 samples"),
+])
+def test_a_log_whose_time_is_unusable_says_it_is_the_time(tmp_path, times, needle):
+    # (a clock that runs backwards or stands still said "only one usable attitude sample", and
+    # NaN times "no valid quaternion", of a log whose every quaternion was good)
+    path, t, q = _csv(tmp_path)
+    np.savetxt(path, np.column_stack((times(len(t)), q)), delimiter=",", header="t,qw,qx,qy,qz", comments="",
+               fmt="%.9f")
+    with pytest.raises(LogError, match=needle):
+        read_log_window(path)
+
+
+def test_a_truncated_log_is_read_up_to_its_cut_when_allowed(tmp_path):
+    path, t, _ = _csv(tmp_path)
+    path.write_bytes(path.read_bytes()[:-30])                    # the last line cut off mid-row
+    with pytest.raises(LogError, match="--allow-truncated"):
+        read_log_window(path)
+    w = read_log_window(path, allow_truncated=True)
+    assert len(w.t) == len(t) - 1
+
+
 def test_missing_file_is_a_log_error(tmp_path):
-    with pytest.raises(LogError, match="nope.csv"):
+    with pytest.raises(LogError, match="nope.csv: file not found"):
         read_log_window(tmp_path / "nope.csv")
+    (tmp_path / "loop.ulg").symlink_to(tmp_path / "loop.ulg")       # (once "file not found" too)
+    with pytest.raises(LogError, match="loop.ulg: cannot read: Too many levels of symbolic links"):
+        read_log_window(tmp_path / "loop.ulg")

@@ -47,11 +47,15 @@ def test_repeated_config_is_a_rig_each_and_the_global_config_still_works(short_l
     validated = last_json(run_cli(["validate", "--config", ATTITUDE, "--dry-run", "--jobs", "1", "--end", "1",
                                    "--json", log])[1])
     assert validated["results"][0]["figures"] == after
+    # more --jobs than cases start no more workers than cases: one case runs in this process
+    code, out, _ = run_cli(["validate", "--config", ATTITUDE, "--dry-run", "--jobs", "3", "--end", "1", log])
+    assert code == 0 and "on this process" in out, out
 
 
 @pytest.mark.parametrize("extra, message", [
     (["--jobs", "2", "--scheduler", "local"], "not allowed with argument"),
     (["--jobs", "0"], "--jobs"),
+    (["--jobs", "99999"], "local worker processes here"),          # (it once hung, starting them)
     (["--port", "/dev/ttyUSB0"], "simulated rig only"),
     (["--clock", "wall"], "invalid choice"),
     (["--speed", "-1"], "--speed"),
@@ -76,7 +80,9 @@ def test_bad_usage_is_one_line_and_exit_2(short_logs, tmp_path, extra, message):
 def test_paths_that_do_not_exist_or_hold_no_log_are_bad_usage(tmp_path):
     (tmp_path / "empty").mkdir()
     (tmp_path / "empty" / "notes.md").write_text("# not a log\n")
-    for path, message in ((tmp_path / "missing", "no such file or folder"), (tmp_path / "empty", "no logs found")):
+    (tmp_path / "loop.ulg").symlink_to(tmp_path / "loop.ulg")
+    for path, message in ((tmp_path / "missing", "no such file or folder"), (tmp_path / "empty", "no logs found"),
+                          (tmp_path / "loop.ulg", "Too many levels of symbolic links")):
         code, _, err = run_cli(["validate", "--dry-run", path])
         assert code == 2 and message in err and str(path) in err, err
 
@@ -94,13 +100,19 @@ def test_folders_are_searched_for_every_format_replay_reads(shared_logs, tmp_pat
     (tmp_path / "logs" / "a" / "flight.ulg").write_bytes(ulog)
     (tmp_path / "logs" / "b" / "flight.ulg").write_bytes(ulog)
     (tmp_path / "logs" / "b" / "flight_without_suffix").write_bytes(ulog)
+    # a folder with an .mcap recording in it is no ROS 2 bag (that needs its metadata.yaml): once
+    # taken for one, its other logs were never run
+    (tmp_path / "logs" / "c").mkdir()
+    (tmp_path / "logs" / "c" / "flight.ulg").write_bytes(ulog)
+    (tmp_path / "logs" / "c" / "point.mcap").write_bytes(b"\x89MCAP0\r\n" + b"\0" * 100)
     (tmp_path / "logs" / ".hidden.ulg").write_bytes(ulog)
     (tmp_path / "logs" / "README.md").write_text("notes\n")
     (tmp_path / "logs" / "out").mkdir()
     (tmp_path / "logs" / "out" / "old.csv").write_text("t,qw,qx,qy,qz\n0,1,0,0,0\n1,1,0,0,0\n")
     (tmp_path / "picture.png").write_bytes(b"\x89PNG\r\n\x1a\n" + b"\0" * 100)
     found = find_logs([tmp_path / "logs", tmp_path / "picture.png"], skip=[tmp_path / "logs" / "out"])
-    assert [label for _, label in found] == ["a/flight.ulg", "b/flight.ulg", "flight_without_suffix", "picture.png"]
+    assert [label for _, label in found] == ["a/flight.ulg", "b/flight.ulg", "flight_without_suffix", "c/flight.ulg",
+                                             "point.mcap", "picture.png"]
 
 
 def test_cases_cross_every_log_with_every_rig(short_logs):
