@@ -12,6 +12,7 @@ from controller.cli.output import BadInput
 from controller.kinematics import UnreachableError
 from controller.logs import FORMATS, LogError, LogWindow, read_log_window
 from controller.rotation import RotationError, look_at, quat_from_euler, quat_from_hpr, quat_normalize
+from controller.live.targets import angles
 
 __all__ = ["PROJECT_ROOT", "resolve_config", "add_target", "target_quat", "check_reachable", "add_log_options",
            "log_window", "add_outputs", "ALLOW_TRUNCATED_HELP"]
@@ -81,6 +82,10 @@ def target_quat(args, gimbal) -> np.ndarray | None:
 def _finite(a, flag, unit) -> None:
     if not np.all(np.isfinite(a)):
         raise BadInput(f"{flag}: angles must be finite numbers ({unit}), got {a.tolist()}")
+    try:
+        angles(a, flag, degrees=unit == "deg")
+    except ValueError as exc:
+        raise BadInput(str(exc)) from None
 
 
 def check_reachable(cfg, q) -> None:

@@ -57,6 +57,7 @@ import numpy as np
 
 from controller.live import mavlink_frames as fr
 from controller.live.controller import RigFault
+from controller.live.targets import MAX_ANGLE_DEG
 from controller.live.mavlink_link import DEFAULT_STATUS_RATE_HZ, M, check_status_rate, quat_field, rate_fields
 from controller.rotation import (euler_from_quat, matrix_from_quat, quat_conjugate, quat_from_euler, quat_multiply,
                                  rotvec_from_quat)
@@ -67,6 +68,7 @@ HEARTBEAT_HZ = 1.0
 MANAGER_STATUS_HZ = 5.0
 VEHICLE_STALE_S = 1.0          # AUTOPILOT_STATE_FOR_GIMBAL_DEVICE older than this is stale
 FIRMWARE_VERSION = (0, 1, 0)   # major, minor, patch of this package (GIMBAL_DEVICE_INFORMATION)
+MAX_ANGLE_RAD = math.radians(MAX_ANGLE_DEG)  # (controller.live.targets)
 
 
 class MavlinkGimbal:
@@ -270,7 +272,10 @@ class MavlinkGimbal:
         self._pitch_yaw(int(msg.flags) & 0xFFFF, *values, received_ns)
 
     def _pitch_yaw(self, flags: int, pitch, yaw, pitch_rate, yaw_rate, received_ns: int) -> None:
-        """Manager pitch/yaw [rad, rad/s]: angles (a NaN one kept where the camera is) or rates."""
+        """Manager pitch/yaw [rad, rad/s]: angles (a NaN one kept where the camera is) or rates.
+        ValueError for angles past MAX_ANGLE_DEG (a mistake, not an orientation)."""
+        if max(abs(pitch) if math.isfinite(pitch) else 0.0, abs(yaw) if math.isfinite(yaw) else 0.0) > MAX_ANGLE_RAD:
+            raise ValueError(f"pitch/yaw: angles of at most {MAX_ANGLE_DEG:g} deg")
         if math.isfinite(pitch) or math.isfinite(yaw):
             cur_yaw, cur_pitch, _ = euler_from_quat(self._camera_in_frame(flags), "ZYX")
             q = quat_from_euler([yaw if math.isfinite(yaw) else cur_yaw,
@@ -410,7 +415,7 @@ class MavlinkGimbal:
             return
         values = np.array(p[:4], dtype=float)
         flags = p[4]
-        if np.any(np.isinf(values)) or not math.isfinite(flags) or flags < 0:
+        if np.any(np.isinf(values)) or not math.isfinite(flags) or not 0 <= flags <= 0xFFFFFFFF:
             self._malformed()
             self._ack(msg, M.MAV_RESULT_DENIED)
             return
@@ -419,6 +424,10 @@ class MavlinkGimbal:
             self._pitch_yaw(int(flags) & 0xFFFF, pitch, yaw, pitch_rate, yaw_rate, received_ns)
         except RigFault:
             self._ack(msg, M.MAV_RESULT_FAILED)
+            return
+        except ValueError:                               # angles or rates past what a target may ask
+            self._malformed()
+            self._ack(msg, M.MAV_RESULT_DENIED)
             return
         self._ack(msg, M.MAV_RESULT_ACCEPTED)
 

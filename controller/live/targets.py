@@ -16,10 +16,14 @@ from controller.planner.rates import MAX_PAYLOAD_RATE
 from controller.rotation import RotationError, quat_from_euler, quat_from_hpr, quat_from_matrix, quat_normalize
 from controller.rotation import look_at as look_at_direction
 
-__all__ = ["numbers", "orientation", "angular_velocity", "TARGET_FORMS"]
+__all__ = ["numbers", "angles", "orientation", "angular_velocity", "TARGET_FORMS", "MAX_ANGLE_DEG"]
 
 # The orientation forms, in the order they are documented.
 TARGET_FORMS = ("quat", "euler", "hpr", "look_at", "matrix")
+# [deg] the largest Euler or heading-pitch-bank angle a target may give (2,778 turns): an
+# orientation is a few turns at most; one past this is a mistake of unit or of typing (at 1e20 deg
+# rounding alone picks the attitude), refused rather than pointed at
+MAX_ANGLE_DEG = 1e6
 
 
 def numbers(value, shape: tuple[int, ...], name: str) -> np.ndarray:
@@ -46,6 +50,17 @@ def numbers(value, shape: tuple[int, ...], name: str) -> np.ndarray:
     return arr
 
 
+def angles(value, name: str, degrees: bool) -> np.ndarray:
+    """Three finite angles (deg if `degrees`, else rad) of at most MAX_ANGLE_DEG each; ValueError
+    naming `name` otherwise."""
+    a = numbers(value, (3,), name)
+    top = MAX_ANGLE_DEG if degrees else np.radians(MAX_ANGLE_DEG)
+    if np.abs(a).max() > top:
+        raise ValueError(f"{name}: angles of at most {top:g} {'deg' if degrees else 'rad'} "
+                         f"({MAX_ANGLE_DEG / 360:.0f} turns), got {np.array2string(a, precision=6)}")
+    return a
+
+
 def orientation(*, quat=None, euler=None, seq=None, hpr=None, look_at=None, matrix=None,
                 degrees: bool = False) -> np.ndarray:
     """The unit quaternion (4,) of exactly one target form: ``quat`` (w, x, y, z), ``euler`` (3,)
@@ -69,12 +84,12 @@ def orientation(*, quat=None, euler=None, seq=None, hpr=None, look_at=None, matr
                 raise ValueError("quat: the zero quaternion is not an orientation")
             return quat_normalize(q)
         if form == "euler":
-            angles = numbers(value, (3,), "euler")
+            a = angles(value, "euler", degrees)
             if not isinstance(seq, str) or not seq:
                 raise ValueError("euler: needs seq, e.g. 'ZYX' (intrinsic yaw, pitch, roll)")
-            return quat_from_euler(angles, seq, degrees=degrees)
+            return quat_from_euler(a, seq, degrees=degrees)
         if form == "hpr":
-            h, p, b = numbers(value, (3,), "hpr")
+            h, p, b = angles(value, "hpr", degrees)
             return quat_from_hpr(h, p, b, degrees=degrees)
         if form == "look_at":
             d = numbers(value, (3,), "look_at")

@@ -82,6 +82,8 @@ def bad_inputs(tmp_path, shared_logs):
         "zero quaternion target": (["point", "--quat", "0", "0", "0", "0"], "--quat"),
         "unreachable point": (["point", "--euler", "0", "0", "80", "--seq", "ZYX"], "roll"),
         "euler without seq": (["point", "--euler", "0", "0", "10"], "--seq"),
+        # (an angle where rounding alone picks the attitude was pointed at)
+        "angle of 1e308 degrees": (["point", "--hpr", "1e308", "0", "0"], "--hpr: angles of at most 1e+06 deg"),
         "bad config key": (["--config", _write(tmp_path, "bad.toml", bad_cfg), "status"], "rate_hx"),
         "usage": (["point", "--quat", "1", "0"], "--quat"),
         "bad speed": (["replay", str(shared_logs / "px4" / "pyulog_sample.ulg"), "--speed", "0"], "--speed"),
@@ -101,6 +103,7 @@ def bad_inputs(tmp_path, shared_logs):
 
 CASES = ["missing file", "truncated ulog", "random bytes as ulog", "csv unknown columns", "only-NaN quaternions",
          "zero quaternions in a log", "zero quaternion target", "unreachable point", "euler without seq",
+         "angle of 1e308 degrees",
          "bad config key", "usage", "bad speed", "window past the end", "report that cannot be written",
          "report that is a folder", "record under a file", "plot that cannot be written"]
 

@@ -301,6 +301,11 @@ def test_the_manager_messages(device, controller):
     st = settle(controller, "DO_GIMBAL_MANAGER_PITCHYAW -10 / 30", since=seq)
     assert euler_deg(fr.mav_from_rig(st.q))[1:] == pytest.approx([-10.0, 30.0], abs=0.5)
     assert yaw_before != pytest.approx(30.0, abs=5)
+    seq = controller.target_seq
+    for pitch, flags in ((1e30, 0), (0, 3.4e38)):           # (once taken: an arbitrary attitude, flags 0)
+        client.mav.command_long_send(1, 154, M.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW, 0, pitch, pitch, NAN, NAN, flags, 0, 0)
+        assert client.ack(M.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW, f"{pitch} {flags}").result == M.MAV_RESULT_DENIED
+    assert controller.target_seq == seq
 
     send = lambda: client.mav.gimbal_manager_set_attitude_send(1, 154, LOCK_VEHICLE, 0, mavq(0, 5, -25), NAN, NAN, NAN)
     st = settle(controller, "GIMBAL_MANAGER_SET_ATTITUDE", each=send)
