@@ -23,7 +23,7 @@ from controller.rig import Rig, RigError
 from controller.stream import StreamResult, Streamer
 
 __all__ = ["Session", "SessionError", "EnableError", "find_simulator", "read_start", "play", "check_output_paths",
-           "check_writable", "MEASURED_LIMIT_TOLERANCE_RAD", "SIM_TIMEOUT_MS", "SIM_VIRTUAL_TIMEOUT_MS",
+           "check_writable", "check_png", "MEASURED_LIMIT_TOLERANCE_RAD", "SIM_TIMEOUT_MS", "SIM_VIRTUAL_TIMEOUT_MS",
            "AT_STOP_TOLERANCE_RAD"]
 
 # A measured joint this far beyond a position limit counts as a violation [rad] (2 servo ticks).
@@ -190,8 +190,8 @@ class _CloseLater:
 
 def check_output_paths(cfg, *, record=None, report=None, render=None) -> None:
     """Refuse outputs that cannot be written before anything moves: a recording needs a .csv or
-    .mcap name, a video the simulated rig and an .mp4/.gif name; every output's folder is created.
-    SessionError naming the option."""
+    .mcap name, a report a .png name, a video the simulated rig and an .mp4/.gif name; every
+    output's folder is created. SessionError naming the option."""
     if record and Path(record).suffix.lower() not in SUFFIXES:
         raise SessionError(f"--record {record}: a recording ends in .csv or .mcap")
     if render:
@@ -202,6 +202,15 @@ def check_output_paths(cfg, *, record=None, report=None, render=None) -> None:
     for flag, value in (("record", record), ("report", report), ("render", render)):
         if value:
             check_writable(f"--{flag}", value)
+    if report:
+        check_png("--report", report)
+
+
+def check_png(option: str, path) -> None:
+    """SessionError unless `path` ends in .png (a report or plot is a PNG: another name was written
+    as NAME.png while the run said NAME)."""
+    if Path(path).suffix.lower() != ".png":
+        raise SessionError(f"{option} {path}: the picture is a PNG; end its name in .png")
 
 
 def check_writable(option: str, path) -> None:

@@ -13,7 +13,7 @@ from controller.figures import human_summary, summary
 from controller.kinematics import UnreachableError
 from controller.replay import auto_speed, plan_log
 from controller.rotation import angle_between
-from controller.session import Session, check_output_paths, check_writable
+from controller.session import Session, check_output_paths, check_png, check_writable
 from controller.stream import Segment
 
 __all__ = ["register", "cmd_point", "cmd_home", "cmd_plan", "POINT_SETTLE_S"]
@@ -102,6 +102,9 @@ def cmd_plan(args, cfg, out) -> int:
         if path:  # before the plan, not after it
             with command_errors(cfg.bus.port):
                 check_writable(option, path)
+    if args.plot:
+        with command_errors(cfg.bus.port):
+            check_png("--plot", args.plot)
     speed = 1.0
     start = None
     if args.start_theta is not None:

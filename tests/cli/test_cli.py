@@ -98,6 +98,11 @@ def bad_inputs(tmp_path, shared_logs):
                                 "f.txt is a file, not a folder"),
         "plot that cannot be written": (["plan", "--hpr", "10", "0", "0", "--plot", "/proc/gimbal-plot.png"],
                                         "--plot /proc/gimbal-plot.png: cannot write it"),
+        # (written as NAME.png while the run said NAME)
+        "report that is not a png": (["point", "--hpr", "10", "0", "0", "--report", str(tmp_path / "r.jpg")],
+                                     "r.jpg: the picture is a PNG; end its name in .png"),
+        "plot without a suffix": (["plan", "--hpr", "10", "0", "0", "--plot", str(tmp_path / "plot")],
+                                  "--plot"),
     }
 
 
@@ -105,7 +110,8 @@ CASES = ["missing file", "truncated ulog", "random bytes as ulog", "csv unknown 
          "zero quaternions in a log", "zero quaternion target", "unreachable point", "euler without seq",
          "angle of 1e308 degrees",
          "bad config key", "usage", "bad speed", "window past the end", "report that cannot be written",
-         "report that is a folder", "record under a file", "plot that cannot be written"]
+         "report that is a folder", "record under a file", "plot that cannot be written", "report that is not a png",
+         "plot without a suffix"]
 
 
 @pytest.mark.parametrize("case", CASES)
