@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
+import stat
 import tomllib
 from dataclasses import dataclass
 from importlib import resources
@@ -22,13 +24,36 @@ from controller.planner.limits import Limits
 from controller.rotation import quat_from_euler
 
 __all__ = ["ConfigError", "BusConfig", "JointConfig", "RigConfig", "load_rig", "rig_from_dict", "known_servo_models",
-           "GAIN_KEYS", "GAIN_RANGE", "FACTORY_GAINS"]
+           "GAIN_KEYS", "GAIN_RANGE", "FACTORY_GAINS", "DYNAMIXEL_BAUDRATES", "SDK_BAUDRATES", "MAX_CONFIG_BYTES",
+           "TIMEOUT_MS_RANGE", "RATE_HZ_RANGE", "VELOCITY_DPS_RANGE", "ACCELERATION_DPS2_RANGE", "JERK_DPS3_RANGE"]
 
 TICKS_PER_TURN = 4096
 # Dynamixel X-series extended position mode range [ticks] (e-manual, Operating Mode 4).
 EXTENDED_POSITION_TICKS = 1_048_575
 # Baud rates an X-series servo can be set to (e-manual, Baud Rate (8)) [bit/s].
 DYNAMIXEL_BAUDRATES = (9600, 57600, 115200, 1_000_000, 2_000_000, 3_000_000, 4_000_000, 4_500_000)
+# Of those, the ones dynamixel-sdk's PortHandler can set (it stops at 4,000,000 bit/s; 4.5 Mbit/s,
+# Baud Rate 7, is not among its speeds): the only ones a config's bus.baudrate may name. Scans still
+# try (and report as skipped) every one of DYNAMIXEL_BAUDRATES.
+SDK_BAUDRATES = tuple(b for b in DYNAMIXEL_BAUDRATES if b <= 4_000_000)
+# A config file is a few kB; anything past this is not one (and /dev/zero would never end).
+MAX_CONFIG_BYTES = 16 * 1024 * 1024
+# Ranges of the keys whose extremes break a run rather than a servo (inclusive) [units of the key]:
+# - bus.timeout_ms: a status packet comes within a few ms (wire time + Return Delay Time <= 0.5 ms
+#   + USB latency <= 16 ms); 10 s is longer than any adapter needs and than a stream can wait, and
+#   keeps the port's deadline (now + timeout) a time the clock can hold.
+TIMEOUT_MS_RANGE = (0.0, 10_000.0)                # (0, 10000]: 0 itself is refused
+# - control.rate_hz: a goal stream slower than 10 Hz is no stream (a move of a few tenths of a
+#   second would be one sample, the rig left short of its goal); 2000 Hz is the ceiling it had.
+RATE_HZ_RANGE = (10.0, 2000.0)
+# - joint rate limits: the floors keep every plan finite and short enough to hold: the longest joint
+#   range (extended position mode, 2 x 1,048,575 ticks = 184,320 deg) at all three floors takes
+#   1.84e6 s (184,320 / 0.1 + the ramps), under 1e7 s; the XM430's own smallest profile units are
+#   1.37 deg/s and 21.5 deg/s^2, well above them. The ceilings (no servo comes near: an XM430 runs
+#   at 276 deg/s) keep every product and ratio of limits the planner forms finite.
+VELOCITY_DPS_RANGE = (0.1, 1e6)                   # deg/s
+ACCELERATION_DPS2_RANGE = (0.1, 1e8)              # deg/s^2
+JERK_DPS3_RANGE = (1.0, 1e10)                     # deg/s^3; or inf (TOML `inf`): unlimited
 OPERATING_MODES = ("position", "extended_position")
 # Optional per-joint servo gains: config key -> control-table item (e-manual, "Position PID Gain(84,
 # 82, 80), Feedforward 1st/2nd Gains(90, 88)"). Raw register values; all five are RAM items (written
@@ -187,6 +212,19 @@ class _Reader:
             raise self.error(key, f"expected a list of {n} finite numbers, got {value!r}")
         return np.array(value, dtype=np.float64)
 
+    def direction(self, key: str, default: Any = ...):
+        """A (3,) unit vector from a list of 3 finite numbers of any size (a direction of huge or
+        tiny components is still a direction: scaled by its largest component before it is
+        normalised, so nothing overflows); an error if it is the zero vector."""
+        v = self.vector(key, 3, default)
+        if v is None or v is default:
+            return v
+        biggest = float(np.max(np.abs(v)))
+        if biggest == 0.0:
+            raise self.error(key, "must be a non-zero vector")
+        v = v / biggest
+        return v / np.linalg.norm(v)
+
     def table_of(self, key: str, required: bool = True) -> "_Reader":
         self.used.add(key)
         value = self.table.get(key)
@@ -212,19 +250,64 @@ def _positive(v):
     return None if v > 0 else f"must be positive, got {v!r}"
 
 
+def _within(low: float, high: float, unit: str, low_open: bool = False, inf_ok: bool = False):
+    """A check: the value in [low, high] (in (low, high] with low_open; inf too with inf_ok)."""
+    def check(v):
+        if (low < v if low_open else low <= v) and v <= high or inf_ok and v == math.inf:
+            return None
+        span = f"{'(' if low_open else '['}{low:g}, {high:g}] {unit}{' or inf (unlimited)' if inf_ok else ''}"
+        return f"must be {'positive and ' if v <= 0 and low >= 0 else ''}in {span}, got {v:g}"
+    return check
+
+
+def _read_config_text(path: Path) -> str:
+    """The text of the config file at `path`: a regular file of at most MAX_CONFIG_BYTES (checked
+    before it is opened, and again while it is read), UTF-8."""
+    try:
+        info = path.stat()
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: config file not found") from None
+    except (OSError, ValueError) as exc:
+        raise ConfigError(f"{path}: cannot read config file ({exc})") from None
+    if not stat.S_ISREG(info.st_mode):
+        mode = info.st_mode
+        kind = ("a directory" if stat.S_ISDIR(mode) else "a character device" if stat.S_ISCHR(mode)
+                else "a block device" if stat.S_ISBLK(mode) else "a FIFO" if stat.S_ISFIFO(mode)
+                else "a socket" if stat.S_ISSOCK(mode) else "a special file")
+        try:
+            null = os.stat(os.devnull)
+            if (info.st_dev, info.st_ino) == (null.st_dev, null.st_ino):
+                kind += ", which reads as an empty file"
+        except OSError:
+            pass
+        raise ConfigError(f"{path}: not a regular file ({kind}); a config is a TOML file")
+    cap = f"larger than {MAX_CONFIG_BYTES // (1024 * 1024)} MiB, far beyond any config"
+    if info.st_size > MAX_CONFIG_BYTES:
+        raise ConfigError(f"{path}: config file is {info.st_size} bytes, {cap}")
+    try:
+        with open(path, "rb") as f:
+            raw = f.read(MAX_CONFIG_BYTES + 1)
+        if len(raw) > MAX_CONFIG_BYTES:              # it grew since the stat
+            raise ConfigError(f"{path}: config file is {cap}")
+        text = raw.decode("utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{path}: cannot read config file ({exc})") from None
+    if not text.strip():
+        raise ConfigError(f"{path}: config file is empty")
+    # Universal newlines, as Path.read_text gives them (a CRLF file parses the same).
+    return text.replace("\r\n", "\n").replace("\r", "\n")
+
+
 def load_rig(path) -> RigConfig:
     """Load and validate a rig config file; raises ConfigError naming file and key."""
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: config file not found") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"{path}: cannot read config file ({exc})") from None
+    text = _read_config_text(path)
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: not valid TOML ({exc})") from None
+    except RecursionError:
+        raise ConfigError(f"{path}: not valid TOML (values nested too deeply to read)") from None
     return rig_from_dict(data, path)
 
 
@@ -240,17 +323,14 @@ def rig_from_dict(data: dict, path) -> RigConfig:
     bus_r = top.table_of("bus")
     bus = BusConfig(
         port=bus_r.get("port", str, check=lambda v: None if v.strip() else "must not be empty"),
-        baudrate=bus_r.get(
-            "baudrate", int,
-            check=lambda v: None if v in DYNAMIXEL_BAUDRATES else f"{v} is not a Dynamixel baud rate (one of {', '.join(map(str, DYNAMIXEL_BAUDRATES))})",
-        ),
-        timeout_ms=bus_r.get("timeout_ms", float, 20.0, check=_positive),
+        baudrate=bus_r.get("baudrate", int, check=_baudrate),
+        timeout_ms=bus_r.get("timeout_ms", float, 20.0, check=_within(*TIMEOUT_MS_RANGE, "ms", low_open=True)),
         retries=bus_r.get("retries", int, 2, check=lambda v: None if 0 <= v <= 10 else f"must be 0..10, got {v}"),
     )
     bus_r.finish()
 
     ctl = top.table_of("control")
-    rate_hz = ctl.get("rate_hz", float, check=lambda v: None if 0 < v <= 2000 else f"must be in (0, 2000] Hz, got {v}")
+    rate_hz = ctl.get("rate_hz", float, check=_within(*RATE_HZ_RANGE, "Hz"))
     margin_deg = ctl.get("singularity_margin_deg", float, 10.0, check=lambda v: None if 0 <= v < 45 else f"must be in [0, 45) degrees, got {v}")
     torque_off = ctl.get("torque_off_on_stop", bool, False)
     gap_s = ctl.get("gap_threshold_s", float, 0.5, check=_positive)
@@ -261,12 +341,7 @@ def rig_from_dict(data: dict, path) -> RigConfig:
 
     pay = top.table_of("payload", required=False)
     mount = quat_from_euler(pay.vector("mount_rpy_deg", 3, np.zeros(3)), "xyz", degrees=True)
-    boresight = pay.vector("boresight", 3, None)
-    if boresight is not None:
-        n = np.linalg.norm(boresight)
-        if n < 1e-9:
-            raise pay.error("boresight", "must be a non-zero vector")
-        boresight = boresight / n
+    boresight = pay.direction("boresight", None)
     pay.finish()
 
     top.used.add("joints")
@@ -321,6 +396,16 @@ def rig_from_dict(data: dict, path) -> RigConfig:
     )
 
 
+def _baudrate(v):
+    if v in SDK_BAUDRATES:
+        return None
+    rates = ", ".join(map(str, SDK_BAUDRATES))
+    if v in DYNAMIXEL_BAUDRATES:
+        return (f"{v}: dynamixel-sdk cannot talk at this speed (it stops at {SDK_BAUDRATES[-1]} bit/s), though the "
+                f"servos can be set to it; use one of {rates}")
+    return f"{v} is not a Dynamixel baud rate (one of {rates})"
+
+
 def _resolve_model(config_path: Path, model: str, top: _Reader) -> Path:
     """The model path: relative to the config's folder or, failing that, the folder above it.
 
@@ -338,10 +423,7 @@ def _resolve_model(config_path: Path, model: str, top: _Reader) -> Path:
 
 def _joint(r: _Reader, models: dict[str, int]) -> JointConfig:
     name = r.get("name", str, check=lambda v: None if v.strip() else "must not be empty")
-    axis = r.vector("axis", 3)
-    n = np.linalg.norm(axis)
-    if n < 1e-9:
-        raise r.error("axis", "must be a non-zero vector")
+    axis = r.direction("axis")
     servo_id = r.get("servo_id", int, check=lambda v: None if 0 <= v <= 252 else f"must be a Dynamixel id 0..252, got {v}")
     servo_model = r.get(
         "servo_model", str,
@@ -353,9 +435,10 @@ def _joint(r: _Reader, models: dict[str, int]) -> JointConfig:
     lim_deg = r.vector("limits_deg", 2)
     if lim_deg[0] >= lim_deg[1]:
         raise r.error("limits_deg", f"low {lim_deg[0]:g} must be below high {lim_deg[1]:g}")
-    vel = r.get("max_velocity_dps", float, check=_positive)
-    acc = r.get("max_acceleration_dps2", float, check=_positive)
-    jerk = r.get("max_jerk_dps3", float, math.inf, check=_positive, allow_inf=True)  # TOML `inf` = unlimited
+    vel = r.get("max_velocity_dps", float, check=_within(*VELOCITY_DPS_RANGE, "deg/s"))
+    acc = r.get("max_acceleration_dps2", float, check=_within(*ACCELERATION_DPS2_RANGE, "deg/s^2"))
+    jerk = r.get("max_jerk_dps3", float, math.inf, check=_within(*JERK_DPS3_RANGE, "deg/s^3", inf_ok=True),
+                 allow_inf=True)  # TOML `inf` = unlimited
     gains = dict(FACTORY_GAINS.get(servo_model, {}))
     low, high = GAIN_RANGE
     for key, item in GAIN_KEYS.items():
@@ -366,7 +449,8 @@ def _joint(r: _Reader, models: dict[str, int]) -> JointConfig:
     r.finish()
 
     # The limits must map to ticks the servo's operating mode can reach.
-    ticks = sorted(zero + sign * lim_deg * TICKS_PER_TURN / 360.0)
+    with np.errstate(over="ignore"):      # limits of 1e308 deg need ticks past any float: inf, refused below
+        ticks = sorted(zero + sign * lim_deg * TICKS_PER_TURN / 360.0)
     span = (0, TICKS_PER_TURN - 1) if mode == "position" else (-EXTENDED_POSITION_TICKS, EXTENDED_POSITION_TICKS)
     if ticks[0] < span[0] or ticks[1] > span[1]:
         hint = '; use operating_mode = "extended_position"' if mode == "position" else ""
@@ -377,7 +461,7 @@ def _joint(r: _Reader, models: dict[str, int]) -> JointConfig:
         )
     return JointConfig(
         name=name,
-        axis=axis / n,
+        axis=axis,
         servo_id=servo_id,
         servo_model=servo_model,
         operating_mode=mode,

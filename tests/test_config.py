@@ -2,12 +2,20 @@
 from __future__ import annotations
 
 import math
+import os
 import tomllib
+import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from controller.config import ConfigError, load_rig
+from controller.planner import Planner
+from controller.planner.limits import Limits
+from controller.planner.straight import rest_to_rest_time
+from controller.planner.timing import HermitePath, time_path
+from controller.rotation import quat_from_euler
 
 BUNDLED = ("camera_gimbal.toml", "attitude_rig.toml")
 
@@ -213,3 +221,135 @@ def test_bundled_configs_set_gains_in_range(project_root, name):
             assert 0 <= joint.gains[item] <= 16383
             if key in table:
                 assert joint.gains[item] == table[key]
+
+
+# ---- ranges: what dynamixel-sdk, the port's clock or the planner cannot use -------------------
+
+def _load_strict(file):
+    """load_rig with every warning an error (a bad value is one line, never a numpy warning)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        return load_rig(file)
+
+
+OUT_OF_RANGE = [
+    (("bus", "baudrate"), 4_500_000,
+     r"bus\.baudrate: 4500000: dynamixel-sdk cannot talk at this speed .*; use one of 9600, .*, 4000000$"),
+    (("bus", "timeout_ms"), 1e308, r"bus\.timeout_ms: must be in \(0, 10000\] ms, got 1e\+308$"),
+    (("bus", "timeout_ms"), 10_000.5, r"bus\.timeout_ms: must be in \(0, 10000\] ms, got 10000\.5$"),
+    (("control", "rate_hz"), 1, r"control\.rate_hz: must be in \[10, 2000\] Hz, got 1$"),
+    (("control", "rate_hz"), 0.5, r"control\.rate_hz: must be in \[10, 2000\] Hz, got 0\.5$"),
+    (("control", "rate_hz"), 1e-300, r"control\.rate_hz: must be in \[10, 2000\] Hz, got 1e-300$"),
+    (("control", "rate_hz"), 9.99, r"control\.rate_hz: must be in \[10, 2000\] Hz, got 9\.99$"),
+    (("joints", 0, "max_velocity_dps"), 1e-300, r"joints\[0\]\.max_velocity_dps: must be in \[0\.1, 1e\+06\] deg/s, got 1e-300$"),
+    (("joints", 2, "max_velocity_dps"), 0.099, r"joints\[2\]\.max_velocity_dps: must be in \[0\.1, 1e\+06\] deg/s, got 0\.099$"),
+    (("joints", 1, "max_velocity_dps"), 1e308, r"joints\[1\]\.max_velocity_dps: must be in \[0\.1, 1e\+06\] deg/s, got 1e\+308$"),
+    (("joints", 0, "max_acceleration_dps2"), 1e-300, r"joints\[0\]\.max_acceleration_dps2: must be in \[0\.1, 1e\+08\] deg/s\^2"),
+    (("joints", 1, "max_acceleration_dps2"), 1e308, r"joints\[1\]\.max_acceleration_dps2: must be in \[0\.1, 1e\+08\] deg/s\^2"),
+    (("joints", 0, "max_jerk_dps3"), 1e-300, r"joints\[0\]\.max_jerk_dps3: must be in \[1, 1e\+10\] deg/s\^3 or inf \(unlimited\), got 1e-300$"),
+    (("joints", 2, "max_jerk_dps3"), 1e308, r"joints\[2\]\.max_jerk_dps3: must be in \[1, 1e\+10\] deg/s\^3 or inf"),
+    (("joints", 0, "limits_deg"), [-1e308, 1e308], r"joints\[0\]\.limits_deg: \[-1e\+308, 1e\+308\] deg .*needs ticks -inf\.\.inf"),
+    (("joints", 0, "axis"), [1e308, 1e308, 0], r"joints\[\*\]\.axis: .*angle between joint 1 and joint 2 axes is 45\.000°"),
+]
+
+
+@pytest.mark.parametrize("path, value, match", OUT_OF_RANGE, ids=[".".join(map(str, b[0])) + "=" + repr(b[1]) for b in OUT_OF_RANGE])
+def test_out_of_range_value_is_one_line_naming_file_and_key(tmp_path, project_root, path, value, match):
+    file = write(tmp_path, project_root, _set(path, value))
+    with pytest.raises(ConfigError, match=match) as info:
+        _load_strict(file)
+    assert str(info.value).startswith(str(file) + ": ") and "\n" not in str(info.value)
+
+
+def test_the_ends_of_the_ranges_load_and_the_slowest_rig_plans_finite_moves(tmp_path, project_root):
+    def slowest(data):
+        data["bus"].update(baudrate=4_000_000, timeout_ms=10_000.0)
+        data["control"]["rate_hz"] = 10.0
+        for joint in data["joints"]:
+            joint.update(max_velocity_dps=0.1, max_acceleration_dps2=0.1, max_jerk_dps3=1.0)
+
+    rig = _load_strict(write(tmp_path, project_root, slowest))
+    assert (rig.bus.baudrate, rig.bus.timeout_ms, rig.rate_hz) == (4_000_000, 10_000.0, 10.0)
+    np.testing.assert_allclose(np.degrees(rig.limits.velocity), 0.1)
+    # the longest joint range there is (extended position mode, 2 x 1,048,575 ticks) at the floors
+    span = math.radians(2 * 1_048_575 * 360 / 4096)
+    longest = float(rest_to_rest_time(span, rig.limits.velocity[0], rig.limits.acceleration[0], rig.limits.jerk[0]))
+    assert 1e6 < longest < 1e7
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        traj, _ = Planner.from_config(rig).move(np.zeros(3), quat_from_euler(np.radians([2.0, 0, 0]), "ZYX"))
+    assert np.all(np.isfinite(traj.theta)) and 20.0 < traj.duration < 1e3
+    np.testing.assert_allclose(traj.theta[-1], np.radians([2.0, 0, 0]), atol=1e-6)
+    # just past each floor: refused, naming the key
+    for key, value in (("max_velocity_dps", 0.0999), ("max_acceleration_dps2", 0.0999), ("max_jerk_dps3", 0.999)):
+        with pytest.raises(ConfigError, match=rf"joints\[1\]\.{key}: must be in \["):
+            _load_strict(write(tmp_path, project_root, _set(("joints", 1, key), value)))
+
+
+def test_time_path_gives_up_rather_than_overflows(project_root):
+    # joint 1 creeps 1e-10 rad (below the timing's activity threshold) under a velocity limit of
+    # 1e-300 rad/s: no slow-down can meet it; time_path says so (None), it does not raise
+    grid = np.linspace(0.0, 1.0, 41)
+    theta, d1 = np.zeros((41, 3)), np.zeros((41, 3))
+    theta[:, 0], d1[:, 0] = 1e-10 * grid, 1e-10
+    theta[:, 1], d1[:, 1] = grid, 1.0
+    limits = Limits(position=np.array([[-1.0, 1.0]] * 3), velocity=np.array([1e-300, 1.0, 1.0]),
+                    acceleration=np.ones(3), jerk=np.full(3, 10.0))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert time_path(HermitePath(grid, theta, d1, np.zeros((41, 3))), limits, 200.0) is None
+
+
+def test_a_direction_of_huge_or_tiny_components_is_still_a_direction(tmp_path, project_root):
+    def edit(data):
+        data["payload"]["boresight"] = [1e308, 1e308, 0]
+        data["joints"][0]["axis"] = [0, 0, 1e308]
+        data["joints"][2]["axis"] = [0, 1e-300, 0]
+
+    rig = _load_strict(write(tmp_path, project_root, edit))
+    np.testing.assert_allclose(rig.boresight, [math.sqrt(0.5), math.sqrt(0.5), 0.0], rtol=0, atol=1e-15)
+    np.testing.assert_allclose(rig.gimbal.axes, [[0, 0, 1], [1, 0, 0], [0, 1, 0]], rtol=0, atol=1e-15)
+    np.testing.assert_allclose(Planner.from_config(rig).boresight, rig.boresight)  # the planner takes it as is
+
+
+# ---- files that are no config: refused in one line, without reading them whole ---------------
+
+def test_deeply_nested_toml_is_one_line(tmp_path, project_root):
+    deep = tmp_path / "deep.toml"
+    deep.write_text((project_root / "config" / "camera_gimbal.toml").read_text()
+                    + "zz = " + "[" * 100_000 + "]" * 100_000 + "\n")
+    with pytest.raises(ConfigError, match=r"^.*deep\.toml: not valid TOML \(values nested too deeply") as info:
+        load_rig(deep)
+    assert "\n" not in str(info.value)
+
+
+@pytest.mark.parametrize("where, match", [
+    ("/dev/zero", r"^/dev/zero: not a regular file \(a character device\)"),
+    (os.devnull, r"not a regular file \(a character device, which reads as an empty file\)"),
+    ("dir", r"dir: not a regular file \(a directory\)"),
+    ("fifo", r"fifo\.toml: not a regular file \(a FIFO\)"),
+])
+def test_a_config_that_is_not_a_regular_file_is_refused_unread(tmp_path, where, match):
+    path = Path(where)
+    if where == "dir":
+        path = tmp_path / "dir"
+        path.mkdir()
+    elif where == "fifo":
+        path = tmp_path / "fifo.toml"
+        os.mkfifo(path)                      # opening it would wait for a writer forever
+    with pytest.raises(ConfigError, match=match) as info:
+        load_rig(path)
+    assert "\n" not in str(info.value)
+
+
+def test_a_config_past_16_mib_or_empty_is_refused(tmp_path, project_root):
+    big = tmp_path / "big.toml"
+    big.write_text((project_root / "config" / "camera_gimbal.toml").read_text())
+    with open(big, "r+b") as f:
+        f.truncate(16 * 1024 * 1024 + 1)   # sparse: nothing written past the config
+    with pytest.raises(ConfigError, match=r"big\.toml: config file is 16777217 bytes, larger than 16 MiB"):
+        load_rig(big)
+    empty = tmp_path / "empty.toml"
+    empty.write_text("\n  \n")
+    with pytest.raises(ConfigError, match=r"empty\.toml: config file is empty$"):
+        load_rig(empty)

@@ -25,6 +25,9 @@ MAX_ADJUSTMENTS = 12  # realisations tried before time_path gives up
 FIRST_SLOWDOWN = 1.003
 FIRST_WIDENING = 1.05
 JERK_WIDENINGS = 4  # of them, at most this many widen the jerk window
+# time_path gives up on a timing longer than this [s] (about 3 years): no memory guard lets a plan
+# that long through, and its sample count stays an exact integer (no float overflow on the way).
+_LONGEST_S = 1e8
 
 
 # --- joint paths theta(s), s in [0, 1] ---------------------------------------------------------
@@ -283,6 +286,8 @@ def time_path(path: JointPath, limits: Limits, rate_hz: float, jerk_limited: boo
         timing.window = jerk_window(path, timing, limits) * FIRST_WIDENING
     widenings, widened_by, jerk_before = 0, 1.0, np.inf
     for _ in range(MAX_ADJUSTMENTS):
+        if not (np.isfinite(timing.duration) and timing.duration <= _LONGEST_S):
+            return None  # (past any plan a float clock and the memory guard can hold)
         if not ((sample_count(timing.duration, rate_hz) - 1) / rate_hz <= give_up_after_s):
             return None  # (whole periods, as realised)
         traj, timing = realise(path, timing, rate_hz, limits, jerk_limited)
@@ -290,7 +295,10 @@ def time_path(path: JointPath, limits: Limits, rate_hz: float, jerk_limited: boo
         if max(v.max(), a.max(), j.max()) <= 1.0:
             return traj, timing, measure(traj, check, rate_hz=None)
         k = max(1.0, float(v.max()), float(np.sqrt(a.max())))
-        jerk_left = float(j.max()) / k ** 3
+        if not np.isfinite(k) or not np.isfinite(j.max()):
+            return None  # a limit no slow-down can meet
+        # (k ** 3 overflows a float past k = 5.6e102: divided step by step there)
+        jerk_left = float(j.max()) / k ** 3 if k < 1e100 else float(j.max()) / k / k / k
         # Widen while it works: jerk the box made falls as the box widens; jerk of the path's own
         # curvature does not, and then only slowing down helps.
         helps = jerk_left < jerk_before / np.sqrt(widened_by)
