@@ -27,6 +27,7 @@ import numpy as np
 
 from controller.bringup.errors import BringupFault, BringupRefused
 from controller.bringup.setup import DRIVE_MODE_NORMAL, position_limit_ticks
+from controller.dynamixel import BusError
 from controller.dynamixel.bus import OPERATING_MODES
 
 __all__ = ["ZeroPlan", "plan_zero", "check_servo_mode", "apply_zero", "measure_sign", "positive_direction",
@@ -115,28 +116,33 @@ def check_servo_mode(bus, joint) -> None:
                              f"and {DRIVE_MODE_NORMAL}: run `gimbal setup --joint {joint.name}` first; nothing written")
 
 
-def apply_zero(bus, joint, plan: ZeroPlan) -> tuple[int, int] | None:
+def apply_zero(bus, joint, plan: ZeroPlan, done: list[str] | None = None) -> tuple[int, int] | None:
     """Write the plan's Homing Offset (if any) and, in Position Control Mode, the Min/Max Position
     Limit of its zero (torque must be off: EEPROM), each read back; returns the limits written.
     The offset is checked by its effect: Present Position shifts by the change of offset, wherever
-    the joint is. BringupFault naming what was written when something does not read back."""
+    the joint is. Each item written and read back is added to ``done`` ("servo 2 Homing Offset =
+    1024"; pass one list for several joints to gather them all). BringupFault naming what was
+    written when something does not read back or the bus fails (a BusError) part way."""
     sid = joint.servo_id
-    done: list[str] = []
-    if plan.homing_new is not None:
-        before = bus.read(sid, "Present Position", allow_alert=True)
-        _write_checked(bus, sid, "Homing Offset", plan.homing_new, done)
-        after = bus.read(sid, "Present Position", allow_alert=True)
-        miss = after - before - (plan.homing_new - plan.homing_now)
-        if joint.operating_mode == "position":
-            miss = (miss + TICKS_PER_TURN // 2) % TICKS_PER_TURN - TICKS_PER_TURN // 2
-        if abs(miss) > 2:
-            raise BringupFault(f"joint {joint.name!r}: servo {sid}'s Present Position moved {after - before} ticks when "
-                               f"its Homing Offset changed by {plan.homing_new - plan.homing_now}: was the rig "
-                               "moving? Run calibrate again", tuple(done))
-    limits = position_limit_ticks(_with_zero(joint, plan.zero_ticks))
-    if limits is not None:
-        _write_checked(bus, sid, "Min Position Limit", limits[0], done)
-        _write_checked(bus, sid, "Max Position Limit", limits[1], done)
+    done = [] if done is None else done
+    try:
+        if plan.homing_new is not None:
+            before = bus.read(sid, "Present Position", allow_alert=True)
+            _write_checked(bus, sid, "Homing Offset", plan.homing_new, done)
+            after = bus.read(sid, "Present Position", allow_alert=True)
+            miss = after - before - (plan.homing_new - plan.homing_now)
+            if joint.operating_mode == "position":
+                miss = (miss + TICKS_PER_TURN // 2) % TICKS_PER_TURN - TICKS_PER_TURN // 2
+            if abs(miss) > 2:
+                raise BringupFault(f"joint {joint.name!r}: servo {sid}'s Present Position moved {after - before} ticks "
+                                   f"when its Homing Offset changed by {plan.homing_new - plan.homing_now}: was the "
+                                   "rig moving? Run calibrate again", tuple(done))
+        limits = position_limit_ticks(_with_zero(joint, plan.zero_ticks))
+        if limits is not None:
+            _write_checked(bus, sid, "Min Position Limit", limits[0], done)
+            _write_checked(bus, sid, "Max Position Limit", limits[1], done)
+    except BusError as exc:
+        raise BringupFault(f"joint {joint.name!r}: {exc}", tuple(done)) from None
     return limits
 
 
@@ -150,7 +156,7 @@ def _write_checked(bus, sid: int, item: str, value: int, done: list) -> None:
     got = bus.read(sid, item, allow_alert=True)
     if got != value:
         raise BringupFault(f"servo {sid}: wrote {item} = {value}, it reads back {got}", tuple(done))
-    done.append(f"servo {sid} {item} {value}")
+    done.append(f"servo {sid} {item} = {value}")
 
 
 def measure_sign(joint, before_ticks: int, after_ticks: int) -> int | None:

@@ -18,7 +18,7 @@ from pathlib import Path
 
 from controller.config import ConfigError, load_rig
 
-__all__ = ["LineChange", "ConfigEditError", "edit_joint_keys", "write_joint_keys"]
+__all__ = ["LineChange", "ConfigEditError", "edit_joint_keys", "write_joint_keys", "check_writable"]
 
 _JOINTS_HEADER = re.compile(r"^\s*\[\[\s*joints\s*\]\]\s*(#.*)?$")
 _ANY_HEADER = re.compile(r"^\s*\[")
@@ -154,32 +154,78 @@ def _copy(data):
     return data
 
 
+def check_writable(path) -> Path:
+    """The file write_joint_keys(``path``) would replace (symlinks followed: the link is kept and
+    its target edited), once it is shown that it can be: a file can be made in its folder and
+    the file opens for writing (nothing in it is changed). ConfigEditError naming the file
+    otherwise, so that a run can refuse before writing anything anywhere."""
+    path = Path(path)
+    target = path.resolve()
+    where = str(path) if target == path.absolute() else f"{path} (-> {target})"
+    tmp = None
+    step = f"no file can be made in its folder {target.parent}"
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", dir=target.parent)
+        os.close(fd)
+        step = "it cannot be opened for writing"
+        with open(target, "r+b"):
+            pass
+    except OSError as exc:
+        raise ConfigEditError(f"{where}: cannot be rewritten in place: {step} ({exc.strerror or exc}); "
+                              "nothing written") from None
+    finally:
+        if tmp is not None:
+            try:
+                os.unlink(tmp)
+            except OSError:
+                pass
+    return target
+
+
+def _replace(target: Path, text: str, mode: int) -> None:
+    """``target`` becomes ``text`` at once (a file beside it with ``mode``, then a rename)."""
+    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", dir=target.parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8", newline="") as f:
+            f.write(text)
+        os.chmod(tmp, mode)
+        os.replace(tmp, target)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
+
+
 def write_joint_keys(path, changes: dict[int, dict[str, int]]) -> list[LineChange]:
     """Make ``changes`` in the config file ``path`` in place (atomically: a file beside it, then a
-    rename; the file's mode is kept) and check it with load_rig; the changed lines. On any
-    failure the file is as it was, and ConfigEditError (or ConfigError) says why."""
+    rename; the file's mode is kept; a symlink is kept and the file it points to edited) and
+    check it with load_rig; the changed lines. On any failure the file is as it was, and
+    ConfigEditError (or ConfigError) says why in one line naming the file."""
     path = Path(path)
+    target = path.resolve()
     try:
-        text = path.read_text(encoding="utf-8")
+        text = target.read_text(encoding="utf-8")
     except OSError as exc:
-        raise ConfigEditError(f"{path}: cannot read ({exc.strerror})") from None
+        raise ConfigEditError(f"{path}: cannot read ({exc.strerror or exc})") from None
+    except UnicodeDecodeError as exc:
+        raise ConfigEditError(f"{path}: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
     new_text, report = edit_joint_keys(text, changes, str(path))
     if not report:
         return report
-    mode = path.stat().st_mode & 0o7777
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
     try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="") as f:
-            f.write(new_text)
-        os.chmod(tmp, mode)
-        os.replace(tmp, path)
+        mode = target.stat().st_mode & 0o7777
+        _replace(target, new_text, mode)
     except OSError as exc:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise ConfigEditError(f"{path}: cannot write ({exc.strerror}); the file is unchanged") from None
+        raise ConfigEditError(f"{path}: cannot write ({exc.strerror or exc}); the file is unchanged") from None
     try:
         load_rig(path)
     except ConfigError:
-        path.write_text(text, encoding="utf-8")
+        try:
+            _replace(target, text, mode)
+        except OSError as exc:
+            raise ConfigEditError(f"{path}: the edited file does not load, and putting it back failed "
+                                  f"({exc.strerror or exc}): restore it by hand") from None
         raise
     return report

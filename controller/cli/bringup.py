@@ -16,9 +16,9 @@ from contextlib import contextmanager
 from dataclasses import asdict, replace
 
 from controller.bringup import (
-    BringupFault, BringupRefused, ConfigEditError, ScanReport, apply_zero, check_servo_mode, choose_servo,
-    edit_joint_keys, measure_sign, parse_bauds, parse_ids, plan_zero, positive_direction, scan_bus, setup_servo,
-    write_joint_keys)
+    BringupFault, BringupRefused, ConfigEditError, ScanReport, apply_zero, check_servo_mode, check_writable,
+    choose_servo, edit_joint_keys, measure_sign, parse_bauds, parse_ids, plan_zero, positive_direction, scan_bus,
+    setup_servo, write_joint_keys)
 from controller.cli.output import EXIT_OK, BadInput, Fault
 from controller.cli.runs import command_errors
 from controller.config import DYNAMIXEL_BAUDRATES, ConfigError, rig_from_dict
@@ -76,7 +76,12 @@ def _wait_for_enter(args, prompt: str) -> None:
     print(prompt + (" [--yes: not waiting]" if args.yes else " Press Enter when ready."), file=sys.stderr, flush=True)
     if args.yes:
         return
-    if not sys.stdin.readline():
+    stdin = sys.stdin                      # None when the command started with stdin closed (<&-)
+    try:
+        line = stdin.readline() if stdin is not None else ""
+    except (OSError, ValueError):          # a closed or unreadable stream: no one can press Enter
+        line = ""
+    if not line:
         raise BadInput("stdin closed while waiting for Enter; give --yes to run without waiting")
 
 
@@ -215,6 +220,11 @@ def cmd_calibrate(args, cfg, out) -> int:
     here = args.here or args.yes
     say = _say(out)
     index = {j.name: k for k, j in enumerate(cfg.joints)}
+    if args.write:                       # before any servo is touched: the config must be replaceable
+        try:
+            check_writable(cfg.path)
+        except ConfigEditError as exc:
+            raise BadInput(str(exc)) from None
     with _bus(cfg, args, cfg.bus.baudrate) as (session, bus), _bringup_errors():
         for joint in joints:
             try:
@@ -231,11 +241,13 @@ def cmd_calibrate(args, cfg, out) -> int:
                 bus.write(j.servo_id, "Torque Enable", 0)
             say(f"torque off on {', '.join(j.name for j in joints)}")
             result = _calibrate(args, cfg, bus, joints, here, index, say)
-        finally:
-            for j in was_on:
-                bus.write(j.servo_id, "Torque Enable", 1)
-            if was_on:
-                say(f"torque back on on {', '.join(j.name for j in was_on)}, as it was")
+        except Exception as exc:
+            _torque_back(bus, was_on, say, pending=exc)
+            raise
+        except BaseException:
+            _torque_back(bus, was_on, say, pending=None, quiet=True)
+            raise
+        _torque_back(bus, was_on, say)
     human = [f"{cfg.path}:{c.line}: {c.old if c.old is not None else '(new line)'}  ->  {c.new}" for c in result["lines"]]
     verdict = ("written: " + str(cfg.path) + " (it loads)") if args.write and result["lines"] else \
         ("nothing to change" if not result["lines"] else "not written (give --write to apply)")
@@ -243,6 +255,24 @@ def cmd_calibrate(args, cfg, out) -> int:
                 "written": bool(args.write and result["lines"]), "sign_checked": not here, "exit_reason": "done"},
                "\n".join(["config lines that change:"] + (human or ["  (none)"]) + [verdict]))
     return EXIT_OK
+
+
+def _torque_back(bus, was_on, say, pending: Exception | None = None, quiet: bool = False) -> None:
+    """Torque back on where calibrate found it on, each servo tried whatever the others do. A
+    servo that cannot be given it back is a Fault, its message after ``pending``'s (the failure
+    that ended the run, if any)."""
+    back, failed = [], []
+    for j in was_on:
+        try:
+            bus.write(j.servo_id, "Torque Enable", 1)
+            back.append(j.name)
+        except BusError as exc:
+            failed.append(f"{j.name} ({exc})")
+    if back and not quiet:
+        say(f"torque back on on {', '.join(back)}, as it was")
+    if failed and not quiet:
+        first = f"{pending}; " if pending is not None else ""
+        raise Fault(f"{first}torque could not be put back on: {'; '.join(failed)}") from None
 
 
 def _calibrate(args, cfg, bus, joints, here, index, say) -> dict:
@@ -295,9 +325,20 @@ def _calibrate(args, cfg, bus, joints, here, index, say) -> dict:
     new_text, lines = edit_joint_keys(cfg.path.read_text(encoding="utf-8"), changes, str(cfg.path))
     rig_from_dict(tomllib.loads(new_text), cfg.path)
     if args.write:
-        for (j, joint, plan), row in zip(plans, rows):
-            limits = apply_zero(bus, joint, plan)
-            row["position_limits"] = list(limits) if limits else None
-        lines = write_joint_keys(cfg.path, changes)
+        written: list[str] = []          # each servo item written and read back, across the joints
+        try:
+            for (j, joint, plan), row in zip(plans, rows):
+                limits = apply_zero(bus, joint, plan, written)
+                row["position_limits"] = list(limits) if limits else None
+        except BringupFault as exc:
+            nothing = "" if exc.done else " (nothing was written and verified before it)"
+            raise Fault(f"{exc}{nothing}; {cfg.path} was not changed") from None
+        try:
+            lines = write_joint_keys(cfg.path, changes)
+        except (ConfigEditError, ConfigError) as exc:
+            if not written:
+                raise
+            raise Fault(f"{exc}; the servos were written already ({', '.join(written)}): the config and the "
+                        "servos now disagree, run calibrate --write again once the file can be written") from None
     return {"joints": rows, "lines": lines}
 

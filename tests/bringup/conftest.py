@@ -4,8 +4,11 @@ from __future__ import annotations
 
 import io
 import json
+import os
+import shutil
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -36,6 +39,38 @@ def rig_copy(project_root, tmp_path):
         path.write_text(text)
         return path
     return copy
+
+
+@pytest.fixture
+def unwritable_folder():
+    """lock(path) -> the config's path, now in a folder where no file beside it can be made (the
+    file an edit is written to before it replaces the config), even by root: the folder locked
+    (chattr +i; chmod 555 for another user; unlocked again after the test), or where neither
+    holds, the file renamed to a name so long that no longer name fits the folder (the edit's
+    file is named after it)."""
+    locked = []
+
+    def lock(path):
+        path = Path(path)
+        folder = path.parent
+        if shutil.which("chattr") and subprocess.run(["chattr", "+i", str(folder)], capture_output=True).returncode == 0:
+            locked.append(("chattr", folder))
+        elif os.geteuid() != 0:
+            folder.chmod(0o555)
+            locked.append(("chmod", folder))
+        try:
+            (folder / ".probe").touch(exist_ok=False)
+        except OSError:
+            return path
+        (folder / ".probe").unlink()
+        return path.rename(folder / ("x" * (os.pathconf(folder, "PC_NAME_MAX") - len(".toml")) + ".toml"))
+
+    yield lock
+    for how, folder in locked:
+        if how == "chattr":
+            subprocess.run(["chattr", "-i", str(folder)], capture_output=True)
+        else:
+            folder.chmod(0o755)
 
 
 class DeskBus:

@@ -1,6 +1,8 @@
 """`gimbal calibrate` and controller.bringup.calibrate: zeros that fit each joint's mode (a Homing
-Offset where they would not), the sign read from a person's turn, torque put back as it was, and
-refusals for servos that were not set up."""
+Offset where they would not), the sign read from a person's turn, torque put back as it was,
+refusals for servos that were not set up and for a config that cannot be replaced (before any
+servo is written), a bus fault part way that says what was written, a symlinked config, and
+stdin closed at a prompt."""
 from __future__ import annotations
 
 import io
@@ -141,3 +143,67 @@ def test_calibrate_refuses_servos_that_were_not_set_up(rig_copy, factory_desk, g
     assert run.code == 1 and "servo 2 does not answer" in run.err
     run = gimbal("--config", path, "--port", d.port, "calibrate", "--joint", "tilt")
     assert run.code == 2 and "has no such joint (joints: yaw, roll, pitch)" in run.err
+
+
+def test_a_config_that_cannot_be_replaced_is_refused_before_any_servo_is_written(rig_copy, factory_desk, gimbal,
+                                                                                  camera, unwritable_folder):
+    path = rig_copy()
+    before = path.read_text()
+    d = set_up(factory_desk(path, mount_ticks=[3000, 300, 1900], connect=("all",)), camera)
+    path = unwritable_folder(path)                      # roll would need a Homing Offset (EEPROM)
+    run = gimbal("--config", path, "--port", d.port, "calibrate", "--here", "--write")
+    assert run.code == 2, run.err
+    assert len(run.errors) == 1 and str(path) in run.errors[0] and "nothing written" in run.errors[0]
+    assert "internal error" not in run.err
+    roll = d.desk.servos[1]
+    assert (roll.get("Homing Offset"), roll.get("Min Position Limit"), roll.get("Max Position Limit")) == (0, 0, 4095)
+    assert path.read_text() == before
+
+
+def test_a_bus_fault_part_way_through_the_writes_says_what_was_written_and_that_the_config_was_not(
+        rig_copy, factory_desk, gimbal, camera):
+    path = rig_copy()
+    before = path.read_text()
+    d = set_up(factory_desk(path, mount_ticks=[3000, 300, 1900], connect=("all",)), camera)
+    d.desk.servos[2].set("Status Return Level", 1)    # pitch answers pings and reads, never a write
+    run = gimbal("--config", path, "--port", d.port, "calibrate", "--here", "--write")
+    assert run.code == 1, run.err
+    assert len(run.errors) == 1, run.err
+    line = run.errors[0]
+    assert "servo 3: write Min Position Limit" in line
+    for item in ("servo 2 Homing Offset = 1024", "servo 2 Min Position Limit = 812", "servo 2 Max Position Limit = 1836"):
+        assert item in line
+    assert line.index("servo 2 Max Position Limit") < line.index(f"{path} was not changed")
+    assert path.read_text() == before
+    roll = d.desk.servos[1]                             # what the line says was written, was
+    assert (roll.get("Homing Offset"), roll.get("Min Position Limit"), roll.get("Max Position Limit")) == (1024, 812, 1836)
+
+
+def test_calibrate_through_a_symlink_edits_its_target_and_keeps_the_link(rig_copy, factory_desk, gimbal, camera):
+    real = rig_copy()
+    link = real.parent / "my_gimbal.toml"
+    link.symlink_to(real.name)
+    d = set_up(factory_desk(real, mount_ticks=[3000, 300, 1900], connect=("all",)), camera)
+    run = gimbal("--config", link, "--port", d.port, "calibrate", "--here", "--write")
+    assert run.code == 0, run.err
+    assert link.is_symlink() and link.readlink().name == real.name
+    assert [j.zero_ticks for j in load_rig(real).joints] == [3000, 300 + 1024, 1900]
+
+
+@pytest.mark.parametrize("stdin", [None, "closed"], ids=["stdin-absent", "stdin-closed-stream"])
+def test_stdin_closed_at_a_prompt_is_one_line_exit_2_with_torque_put_back(rig_copy, factory_desk, gimbal, camera,
+                                                                          stdin):
+    path = rig_copy()
+    before = path.read_text()
+    d = set_up(factory_desk(path, mount_ticks=[3000, 300, 1900], connect=("all",)), camera)
+    with DynamixelBus(d.port, 1_000_000, timeout_ms=250) as bus:
+        bus.write(1, "Torque Enable", 1)                    # yaw holds before calibration
+    if stdin == "closed":
+        stdin = io.StringIO()
+        stdin.close()
+    run = gimbal("--config", path, "--port", d.port, "calibrate", "--write", stdin=stdin)
+    assert run.code == 2, run.err
+    assert len(run.errors) == 1 and "stdin closed while waiting for Enter; give --yes" in run.errors[0]
+    assert [s.get("Torque Enable") for s in d.desk.servos] == [1, 0, 0]     # as it was found
+    assert d.desk.servos[1].get("Homing Offset") == 0 and path.read_text() == before
+

@@ -1,6 +1,7 @@
 """Editing a rig config's text in place (controller.bringup.config_text): only the asked lines
 change, comments and layout stay, the result parses to the intended values, and a file that
-would not load is left as it was."""
+would not load, or that cannot be replaced, is left as it was; a symlink is kept and its target
+edited."""
 from __future__ import annotations
 
 import difflib
@@ -11,7 +12,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from controller.bringup import ConfigEditError, edit_joint_keys, write_joint_keys
+from controller.bringup import ConfigEditError, check_writable, edit_joint_keys, write_joint_keys
 from controller.config import ConfigError, load_rig
 
 
@@ -93,3 +94,32 @@ def test_a_file_that_would_not_load_is_left_as_it_was(rig_copy):
         write_joint_keys(path, {1: {"zero_ticks": 100}})         # roll's +-45 deg about 100 wraps
     assert path.read_text() == before
     assert [p.name for p in path.parent.iterdir()] == [path.name]   # no temporary file left
+
+
+def test_a_file_in_a_folder_that_cannot_be_written_is_one_line_and_left_as_it_was(rig_copy, unwritable_folder):
+    path = rig_copy()
+    before = path.read_text()
+    path = unwritable_folder(path)
+    with pytest.raises(ConfigEditError) as caught:
+        check_writable(path)
+    assert str(path) in str(caught.value) and "nothing written" in str(caught.value)
+    with pytest.raises(ConfigEditError) as caught:               # not a PermissionError from mkstemp
+        write_joint_keys(path, {0: {"zero_ticks": 3000}})
+    assert str(caught.value).startswith(f"{path}: cannot write (") and "the file is unchanged" in str(caught.value)
+    assert "\n" not in str(caught.value)
+    assert path.read_text() == before
+    assert [p.name for p in path.parent.iterdir()] == [path.name]
+
+
+def test_a_symlinked_config_keeps_its_link_and_its_target_is_edited(rig_copy):
+    real = rig_copy()
+    (real.parent / "rigs").mkdir()
+    real = real.rename(real.parent / "rigs" / real.name)
+    link = real.parent.parent / "my_gimbal.toml"
+    link.symlink_to(os.path.join("rigs", real.name))              # relative, as `ln -s` makes them
+    assert check_writable(link) == real
+    report = write_joint_keys(link, {0: {"zero_ticks": 3000}})
+    assert [c.new for c in report] == ["zero_ticks = 3000"]
+    assert link.is_symlink() and os.readlink(link) == os.path.join("rigs", real.name)
+    assert load_rig(real).joints[0].zero_ticks == 3000 and load_rig(link).joints[0].zero_ticks == 3000
+    assert sorted(p.name for p in real.parent.iterdir()) == [real.name]      # no temporary file left

@@ -3,6 +3,8 @@ item read back), and each refusal: another model, servos sharing an id, two cand
 that vanishes part way, nothing connected, bad options."""
 from __future__ import annotations
 
+import io
+
 import pytest
 
 from controller.bringup import BringupFault, choose_servo, scan_bus, setup_servo
@@ -179,3 +181,16 @@ def test_a_config_whose_joints_share_an_id_is_refused(rig_copy, gimbal):
     run = gimbal("--config", path, "--port", "/dev/null", "setup", "--yes")
     assert run.code == 2 and len(run.errors) == 1
     assert "joints[1].servo_id: 1 is already used by joints[0]" in run.errors[0]
+
+
+@pytest.mark.parametrize("stdin", [None, "closed"], ids=["stdin-absent", "stdin-closed-stream"])
+def test_setup_with_stdin_closed_at_its_prompt_is_one_line_exit_2(rig_copy, factory_desk, gimbal, stdin):
+    path = rig_copy()
+    d = factory_desk(path, connect=("yaw",))
+    if stdin == "closed":
+        stdin = io.StringIO()
+        stdin.close()
+    run = gimbal("--config", path, "--port", d.port, "setup", "--joint", "yaw", stdin=stdin)
+    assert run.code == 2 and len(run.errors) == 1, run.err
+    assert "stdin closed while waiting for Enter; give --yes" in run.errors[0]
+    assert d.desk.servos[0].get("ID") == 1 and d.desk.servos[0].get("Baud Rate") == 1     # still factory-new
