@@ -3,6 +3,7 @@ slider, the target ghost, the measured rig and the error plot, until Ctrl-C."""
 from __future__ import annotations
 
 import signal
+import sys
 
 from controller.cli.output import EXIT_INTERRUPTED, EXIT_OK, BadInput
 from controller.cli.runs import stop_signals
@@ -36,13 +37,16 @@ def cmd_view(args, cfg, out) -> int:
     except OSError as exc:
         raise BadInput(f"{args.recording}: {exc.strerror or exc}") from None
     try:
+        for note in playback.notes:         # what a damaged recording lost: one line each, before the page's line
+            print(f"gimbal: {' '.join(note.split())}", file=sys.stderr, flush=True)
         with stop_signals() as done:
             if args.play:
                 playback.play()
-            out.result({"url": playback.url, "recording": str(args.recording), "ticks": len(playback.t),
-                        "duration_s": playback.duration, "exit_reason": "serving"},
-                       f"{args.recording}: {len(playback.t)} ticks over {playback.duration:.1f} s at {playback.url} "
-                       "(Ctrl-C to stop)")
+            ticks = len(playback.t)
+            out.result({"url": playback.url, "recording": str(args.recording), "ticks": ticks,
+                        "duration_s": playback.duration, "notes": list(playback.notes), "exit_reason": "serving"},
+                       f"{args.recording}: {ticks} tick{'s' if ticks != 1 else ''} over {playback.duration:.1f} s at "
+                       f"{playback.url} (Ctrl-C to stop)")
             while not done.wait(0.2):
                 pass
     finally:

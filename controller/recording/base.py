@@ -15,7 +15,7 @@ from __future__ import annotations
 
 from typing import Sequence
 
-__all__ = ["TickRecorder", "RecordingError", "recording_columns", "TEXT_COLUMNS", "JOINT_FIELDS"]
+__all__ = ["TickRecorder", "Recording", "RecordingError", "recording_columns", "TEXT_COLUMNS", "JOINT_FIELDS"]
 
 TEXT_COLUMNS = ("phase", "departure")
 # Per-joint columns: (prefix, suffix) around the joint's name, in header order.
@@ -25,6 +25,16 @@ JOINT_FIELDS = (("cmd_", "_deg"), ("meas_", "_deg"), ("meas_", "_vel_dps"), ("",
 class RecordingError(ValueError):
     """A recording that cannot be written or read as asked (unknown suffix, not a recording, a
     file of another format): the message names the file."""
+
+
+class Recording(dict):
+    """A recording read back: {column: array}, one row per tick that could be read whole, and
+    ``notes``, one line for each part of the file that could not be (a damaged chunk, rows cut
+    or garbled) and was skipped; empty for an intact file."""
+
+    def __init__(self, columns=(), notes=()):
+        super().__init__(columns)
+        self.notes = list(notes)
 
 
 def recording_columns(joint_names: Sequence[str]) -> list[str]:

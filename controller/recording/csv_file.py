@@ -27,7 +27,7 @@ from typing import Sequence
 
 import numpy as np
 
-from controller.recording.base import TEXT_COLUMNS, RecordingError, TickRecorder, recording_columns
+from controller.recording.base import TEXT_COLUMNS, Recording, RecordingError, TickRecorder, recording_columns
 
 __all__ = ["CsvRecorder", "read_csv_recording"]
 
@@ -92,23 +92,74 @@ def _fmt(values, digits: int = 6) -> list[str]:
     return [("nan" if not math.isfinite(v) else f"{v:.{digits}f}") for v in np.asarray(values, dtype=float).ravel()]
 
 
-def read_csv_recording(path) -> dict[str, np.ndarray]:
-    """A CSV recording as {column: array}: floats for numbers, strings for ``phase`` and
-    ``departure``. RecordingError naming the file when it is not one."""
+def read_csv_recording(path) -> Recording:
+    """A CSV recording as a Recording ({column: array}): floats for numbers, strings for
+    ``phase`` and ``departure``. Rows that are not whole (cut short, a wrong number of fields, a
+    number that does not read: a crash or damage) are skipped, each kind a line in ``notes``.
+    RecordingError naming the file when it is not a recording or no row of it reads."""
+    with open(path, "rb") as f:
+        raw = f.read()
     try:
-        with open(path, newline="", encoding="utf-8") as f:
-            reader = csv.reader(f)
-            header = next(reader, None)
-            rows = [r for r in reader if header is not None and len(r) == len(header)]
+        text, lossy = raw.decode("utf-8"), False
     except UnicodeDecodeError:
-        raise RecordingError(f"{path}: not a CSV recording (not text)") from None
+        text, lossy = raw.decode("utf-8", errors="replace"), True
+    text = text.removeprefix("\ufeff").replace("\x00", "\ufffd")
+    lines = text.split("\n")
+    if lines and lines[-1] == "":
+        lines.pop()
+    lines = [line.removesuffix("\r") for line in lines]
+    try:
+        if '"' in text:
+            raise csv.Error("quotes")
+        rows = list(csv.reader(lines))
+    except csv.Error:               # each line on its own: a stray quote or CR cannot swallow the rows after it
+        rows = [_row(line) for line in lines]
+    header = rows[0] if rows else None
     if not header or "t_s" not in header:
+        if lossy:
+            raise RecordingError(f"{path}: not a CSV recording (not text)")
         raise RecordingError(f"{path}: not a recording (no header with a t_s column)")
-    out: dict[str, np.ndarray] = {}
-    for k, name in enumerate(header):
-        column = [r[k] for r in rows]
+    body = rows[1:]
+    whole = [r for r in body if len(r) == len(header)]
+    notes = []
+    if len(whole) < len(body):
+        notes.append(f"{path}: {len(body) - len(whole)} row(s) with a wrong number of fields (cut or damaged) "
+                     "skipped")
+    numeric = [k for k, name in enumerate(header) if name not in TEXT_COLUMNS]
+    good, first_bad = [], None
+    for r in whole:
         try:
-            out[name] = np.array(column) if name in TEXT_COLUMNS else np.array(column, dtype=float)
+            good.append((r, [float(r[k]) for k in numeric]))
         except ValueError:
-            raise RecordingError(f"{path}: column {name!r} holds a value that is not a number") from None
-    return out
+            if first_bad is None:
+                first_bad = next(header[k] for k in numeric if not _is_number(r[k]))
+            continue
+    if len(good) < len(whole):
+        if not good:
+            raise RecordingError(f"{path}: column {first_bad!r} holds a value that is not a number")
+        notes.append(f"{path}: {len(whole) - len(good)} row(s) holding a value that is not a number "
+                     f"(first in {first_bad!r}) skipped")
+    out: dict[str, np.ndarray] = {}
+    values = np.array([v for _, v in good], dtype=float).reshape(len(good), len(numeric))
+    for j, k in enumerate(numeric):
+        out[header[k]] = values[:, j]
+    for k, name in enumerate(header):
+        if name in TEXT_COLUMNS:
+            out[name] = np.array([r[k] for r, _ in good])
+    return Recording({name: out[name] for name in header}, notes)
+
+
+def _row(line: str) -> list[str]:
+    """One CSV line's fields ([] when it does not parse)."""
+    try:
+        return next(csv.reader([line]), [])
+    except csv.Error:
+        return []
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True

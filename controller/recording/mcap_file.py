@@ -33,7 +33,7 @@ from typing import Sequence
 
 import numpy as np
 
-from controller.recording.base import TEXT_COLUMNS, RecordingError, TickRecorder, recording_columns
+from controller.recording.base import TEXT_COLUMNS, Recording, RecordingError, TickRecorder, recording_columns
 from controller.recording.schemas import (FRAME_TRANSFORM, JOINT_STATES, RUN_FIGURES, TRACKING, schema_bytes,
                                           stamp)
 from controller.rotation import quat_from_axis_angle
@@ -42,6 +42,9 @@ __all__ = ["McapRecorder", "read_mcap_recording", "CHUNK_BYTES", "LIBRARY"]
 
 CHUNK_BYTES = 256 * 1024     # ~1 s of ticks at 200 Hz: a small loss on a crash, still well compressed
 LIBRARY = "gimbal-controller"
+# A chunk record: opcode (1), length (8), start and end time (8 + 8), uncompressed size (8) and
+# CRC (4), then its compression's name (length-prefixed): that name is found this far in.
+_CHUNK_COMPRESSION_AT = 1 + 8 + 8 + 8 + 8 + 4
 
 
 def _num(v: float):
@@ -162,41 +165,164 @@ def _nulls(value):
     return value
 
 
-def read_mcap_recording(path, figures: bool = False):
-    """An MCAP recording as {column: array} with the CSV's columns (controller.recording.base:
-    angles in degrees, strings for phase and departure), one row per tick. A file cut short by a
-    crash reads up to its last complete chunk. With ``figures=True``, returns (columns, figures
-    dict or None). RecordingError naming the file when it is not a recording of ours."""
+def _mcap_messages(path):
+    """({channel id: topic}, [Message], notes) of the MCAP at `path`, reading every chunk that is
+    whole: a chunk that does not decompress or fails its CRC is skipped (a note), and where the
+    record stream itself breaks (a cut file, a damaged length) the chunks the summary indexes
+    beyond that point are still read. RecordingError when not even the header can be read."""
+    import os
     import struct
 
-    from mcap.exceptions import McapError
-    from mcap.reader import NonSeekingReader
+    import zstandard
+    from mcap.exceptions import EndOfFile, McapError
+    from mcap.records import Channel, Chunk, Message
+    from mcap.reader import SeekingReader
+    from mcap.stream_reader import StreamReader, breakup_chunk
 
-    broken = (McapError, EOFError, ValueError, struct.error)     # what a cut or corrupt file raises
+    broken = (McapError, EOFError, ValueError, struct.error, zstandard.ZstdError, MemoryError, OverflowError,
+              IndexError, KeyError, TypeError)        # what a cut or corrupt file raises
+    size = os.path.getsize(path)
+    channels: dict[int, str] = {}
+    messages: list = []
+    notes: list[str] = []
+    read_at: set[int] = set()
 
+    def take(records) -> None:
+        for r in records:
+            if isinstance(r, Channel):
+                channels.setdefault(r.id, r.topic)
+            elif isinstance(r, Message):
+                messages.append(r)
+
+    def take_chunk(chunk, offset: int) -> None:
+        read_at.add(offset)
+        try:
+            take(breakup_chunk(chunk, validate_crc=True))
+        except broken as exc:
+            notes.append(f"{path}: the chunk at byte {offset} is damaged ({type(exc).__name__}): its ticks "
+                         f"(about {chunk.message_start_time * 1e-9:.2f} to {chunk.message_end_time * 1e-9:.2f} s) "
+                         "skipped")
+
+    with open(path, "rb") as f:
+        stop, offset, records = None, 0, StreamReader(f, emit_chunks=True, record_size_limit=size).records
+        while True:
+            offset = f.tell()
+            try:
+                record = next(records)
+            except StopIteration:
+                break
+            except broken as exc:
+                if offset == 0:
+                    why = str(exc) or type(exc).__name__
+                    if isinstance(exc, (EOFError, EndOfFile)):
+                        why = f"it ends after {size} bytes"
+                    raise RecordingError(f"{path}: not an MCAP recording ({why})") from None
+                stop = exc
+                break
+            if isinstance(record, Chunk):
+                take_chunk(record, offset)
+            else:
+                take([record])
+        if stop is None:
+            return channels, messages, notes
+        try:
+            summary = SeekingReader(f, record_size_limit=size).get_summary()
+        except broken:
+            summary = None
+        starts = set()
+        if summary is not None:
+            for channel in summary.channels.values():
+                channels.setdefault(channel.id, channel.topic)
+            starts |= {ci.chunk_start_offset for ci in summary.chunk_indexes}
+        f.seek(offset)
+        rest = f.read()
+        for compression in (b"zstd", b"lz4", b""):      # where a chunk record's compression field is
+            pattern = struct.pack("<I", len(compression)) + compression
+            k = rest.find(pattern, 1)
+            while k >= 0:
+                if k >= _CHUNK_COMPRESSION_AT and rest[k - _CHUNK_COMPRESSION_AT] == 0x06:
+                    starts.add(offset + k - _CHUNK_COMPRESSION_AT)
+                k = rest.find(pattern, k + 1)
+        resumed, end = [], offset
+        for start in sorted(x for x in starts if x > offset):
+            if start < end or start in read_at:
+                continue
+            try:
+                f.seek(start)
+                record = next(StreamReader(f, skip_magic=True, emit_chunks=True, record_size_limit=size).records)
+                if not isinstance(record, Chunk):
+                    continue
+                inner = breakup_chunk(record, validate_crc=True)
+            except (StopIteration, *broken):
+                continue                        # not a chunk there after all, or a damaged one
+            take(inner)
+            resumed.append(start)
+            end = f.tell()
+        if resumed:
+            notes.append(f"{path}: damaged at byte {offset} of {size}; read on from byte {resumed[0]} "
+                         f"({len(resumed)} more whole chunk(s))")
+        elif summary is None:
+            notes.append(f"{path}: ends or is damaged at byte {offset} of {size} (cut short by a crash?): "
+                         "read up to there")
+        else:
+            notes.append(f"{path}: damaged at byte {offset} of {size}; nothing whole after it")
+    return channels, messages, notes
+
+
+def _topic_of(data) -> str | None:
+    """The topic of one of our messages told by its fields, for a message whose channel record
+    was lost with a damaged chunk."""
+    if not isinstance(data, dict):
+        return None
+    if "child_frame_id" in data:
+        return f"/tf/{data['child_frame_id']}"
+    if "position_rad" in data:
+        return "/joint_states"
+    if "margin_deg" in data and "phase" in data:
+        return "/tracking"
+    return None
+
+
+def read_mcap_recording(path, figures: bool = False):
+    """An MCAP recording as a Recording ({column: array} with the CSV's columns,
+    controller.recording.base: angles in degrees, strings for phase and departure), one row per
+    tick. A file cut short by a crash reads up to its last complete chunk; a damaged chunk is
+    skipped and the chunks after it are read (each loss a line in ``notes``). With
+    ``figures=True``, returns (columns, figures dict or None). RecordingError naming the file when
+    it is not a recording of ours or no tick of it can be read."""
+    channels, messages, notes = _mcap_messages(path)
     ticks: dict[int, dict] = {}
     run_figures = None
     wanted = {"/joint_states", "/tracking", "/tf/payload", "/tf/payload_target", "/run/figures"}
-    try:
-        with open(path, "rb") as f:
-            reader = NonSeekingReader(f)
-            try:
-                for _, channel, message in reader.iter_messages(topics=sorted(wanted), log_time_order=False):
-                    data = json.loads(message.data)
-                    if channel.topic == "/run/figures":
-                        run_figures = data
-                        continue
-                    tick = ticks.setdefault(message.sequence, {"t_ns": message.log_time})
-                    tick[channel.topic] = data
-            except broken:
-                if not ticks:
-                    raise
-    except broken as exc:
-        raise RecordingError(f"{path}: not an MCAP recording ({exc})") from None
+    garbled = bad_ticks = 0
+    for message in messages:
+        topic = channels.get(message.channel_id)
+        if topic is not None and topic not in wanted:
+            continue
+        try:
+            data = json.loads(message.data)
+        except ValueError:
+            garbled += 1
+            continue
+        if topic is None:                       # its channel record was in a damaged chunk
+            topic = _topic_of(data)
+            if topic not in wanted:
+                continue
+        if topic == "/run/figures":
+            run_figures = data
+            continue
+        tick = ticks.setdefault(message.sequence, {"t_ns": message.log_time})
+        tick[topic] = data
     complete = [ticks[k] for k in sorted(ticks) if len(ticks[k]) == 5]
     if not complete:
+        if notes:
+            why = "; ".join(n.removeprefix(f"{path}: ").removesuffix(": read up to there") for n in notes)
+            raise RecordingError(f"{path}: no whole tick can be read ({why})")
         raise RecordingError(f"{path}: no ticks (not a gimbal recording: no /joint_states and /tracking)")
-    names = complete[0]["/joint_states"]["name"]
+    first = complete[0]["/joint_states"]
+    names = first.get("name") if isinstance(first, dict) else None
+    if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
+        raise RecordingError(f"{path}: /joint_states names no joints (not a gimbal recording)")
     columns = recording_columns(names)
     out: dict[str, list] = {c: [] for c in columns}
 
@@ -207,14 +333,23 @@ def read_mcap_recording(path, figures: bool = False):
         return math.nan if v is None else float(v)
 
     for tick in complete:
-        js, tr = tick["/joint_states"], tick["/tracking"]
-        tq, mq = tick["/tf/payload_target"]["rotation"], tick["/tf/payload"]["rotation"]
-        row = [tick["t_ns"] * 1e-9, tr["phase"], tr["departure"], float(tr["late"])]
-        row += deg(js["commanded_position_rad"]) + deg(js["position_rad"]) + deg(js["velocity_rad_s"])
-        row += [num(v) for v in js["current_ma"]] + [float(v) for v in js["hardware_error"]]
-        row += [tq["w"], tq["x"], tq["y"], tq["z"], mq["w"], mq["x"], mq["y"], mq["z"]]
-        row += [num(tr["error_deg"]), num(tr["pointing_error_deg"]), num(tr["margin_deg"])]
+        try:
+            js, tr = tick["/joint_states"], tick["/tracking"]
+            tq, mq = tick["/tf/payload_target"]["rotation"], tick["/tf/payload"]["rotation"]
+            row = [tick["t_ns"] * 1e-9, str(tr["phase"]), str(tr["departure"]), float(tr["late"])]
+            row += deg(js["commanded_position_rad"]) + deg(js["position_rad"]) + deg(js["velocity_rad_s"])
+            row += [num(v) for v in js["current_ma"]] + [float(v) for v in js["hardware_error"]]
+            row += [float(tq[c]) for c in "wxyz"] + [float(mq[c]) for c in "wxyz"]
+            row += [num(tr["error_deg"]), num(tr["pointing_error_deg"]), num(tr["margin_deg"])]
+        except (KeyError, TypeError, ValueError, AttributeError):
+            row = None
+        if row is None or len(row) != len(columns) or js.get("name") != names:
+            bad_ticks += 1
+            continue
         for c, v in zip(columns, row):
             out[c].append(v)
-    result = {c: np.array(v) if c in TEXT_COLUMNS else np.array(v, dtype=float) for c, v in out.items()}
+    if garbled or bad_ticks:
+        notes.append(f"{path}: {garbled + bad_ticks} garbled message(s) or tick(s) skipped")
+    result = Recording({c: np.array(v) if c in TEXT_COLUMNS else np.array(v, dtype=float) for c, v in out.items()},
+                       notes)
     return (result, run_figures) if figures else result

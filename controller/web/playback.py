@@ -14,23 +14,52 @@ from pathlib import Path
 
 import numpy as np
 
-from controller.recording import read_recording
+from controller.recording import Recording, read_recording
 from controller.web.page import DEFAULT_HOST, DEFAULT_PORT, RigPage
 from controller.web.panels import ERROR_WINDOW_S, Sample
 
-__all__ = ["Playback", "sample_from_row", "PLAY_RATE_HZ", "check_recording_joints"]
+__all__ = ["Playback", "sample_from_row", "PLAY_RATE_HZ", "check_recording_joints", "SHOWN_COLUMNS"]
 
 PLAY_RATE_HZ = 25.0          # page updates while playing [Hz]
+# The columns the page shows besides each joint's meas_<joint>_deg.
+SHOWN_COLUMNS = ("t_s", "phase", "departure", "target_qw", "target_qx", "target_qy", "target_qz", "error_deg",
+                 "margin_deg")
 
 
-def check_recording_joints(columns: dict, cfg, path) -> None:
-    """ValueError naming the file when the recording's joints are not the rig config's."""
+def check_recording_joints(columns: dict, cfg, path) -> Recording:
+    """The rows of a recording (read by controller.recording.read_recording) that can be played
+    back on the rig `cfg`, as a Recording whose ``notes`` add a line for any rows left out
+    (those whose t_s is not a finite number). ValueError naming the file and what is wrong when
+    the recording's joints are not the config's, a column the page shows is missing, there are no
+    ticks, or t_s does not increase."""
     missing = [n for n in cfg.joint_names if f"meas_{n}_deg" not in columns]
     if missing:
         raise ValueError(f"{path}: no joint {missing[0]!r} of {cfg.name} ({cfg.path}) in this recording; "
                          "give the config it was recorded with (--config)")
-    if len(columns["t_s"]) == 0:
-        raise ValueError(f"{path}: the recording has no ticks")
+    absent = [c for c in SHOWN_COLUMNS if c not in columns]
+    if absent:
+        raise ValueError(f"{path}: no column{'s' if len(absent) > 1 else ''} {', '.join(map(repr, absent))} "
+                         f"(every recording written by --record has {'them' if len(absent) > 1 else 'it'})")
+    notes = list(getattr(columns, "notes", ()))
+    t = np.asarray(columns["t_s"], dtype=float)
+    if len(t) == 0:
+        lost = "".join(f"; {n.removeprefix(f'{path}: ')}" for n in notes)
+        raise ValueError(f"{path}: the recording has no ticks{lost}")
+    finite = np.isfinite(t)
+    if not finite.any():
+        raise ValueError(f"{path}: t_s is not finite (in any of its {len(t)} rows)")
+    if not finite.all():
+        notes.append(f"{path}: {int((~finite).sum())} row(s) whose t_s is not finite left out")
+        columns = {c: np.asarray(v)[finite] for c, v in columns.items()}
+        t = t[finite]
+    step = np.diff(t)
+    if np.any(step < 0):
+        k = int(np.argmax(step < 0))
+        raise ValueError(f"{path}: t_s does not increase (it goes back from {t[k]:g} s to {t[k + 1]:g} s "
+                         f"at tick {k + 2})")
+    if len(t) > 1 and t[-1] == t[0]:
+        raise ValueError(f"{path}: t_s does not increase (all {len(t)} ticks at {t[0]:g} s)")
+    return Recording({c: columns[c] for c in columns}, notes)
 
 
 def sample_from_row(columns: dict, k: int, joint_names) -> Sample:
@@ -45,21 +74,24 @@ def sample_from_row(columns: dict, k: int, joint_names) -> Sample:
 
 class Playback:
     """The recording at `path` on a RigPage for `cfg` at `host`:`port` (0: a free port).
-    Raises what read_recording raises, ValueError when its joints are not the config's, and
-    controller.web.page.WebError for an address it cannot serve on."""
+    Raises what read_recording raises, ValueError when it cannot be played back
+    (check_recording_joints: before any server starts), and controller.web.page.WebError for an
+    address it cannot serve on. ``notes``: what was left out of a damaged recording, one line each."""
 
     def __init__(self, cfg, path, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT):
         self.cfg = cfg
         self.path = path
-        self.columns = read_recording(path)
-        check_recording_joints(self.columns, cfg, path)
+        self.columns = check_recording_joints(read_recording(path), cfg, path)
+        self.notes = self.columns.notes
         self.t = np.asarray(self.columns["t_s"], dtype=float)
+        self.duration = float(self.t[-1] - self.t[0])
+        steps = np.diff(self.t)
+        steps = steps[steps > 0]
+        step = max(round(float(np.median(steps)), 4), 1e-4) if len(steps) else 0.01
         self.page = RigPage(cfg, host=host, port=port, title=f"{cfg.name}: {Path(path).name}")
         gui = self.page.server.gui
-        self.duration = float(self.t[-1] - self.t[0])
-        step = float(np.median(np.diff(self.t))) if len(self.t) > 1 else 0.01
         with gui.add_folder("Playback"):
-            self.slider = gui.add_slider("time [s]", min=0.0, max=max(self.duration, step), step=round(step, 4),
+            self.slider = gui.add_slider("time [s]", min=0.0, max=max(self.duration, step), step=step,
                                          initial_value=0.0)
             self.play_button = gui.add_button("Play", icon=None)
             self.speed = gui.add_number("speed [x]", initial_value=1.0, min=0.1, max=10.0, step=0.1)
