@@ -30,7 +30,7 @@ voltage_to_v = ModelTable.voltage_to_v
 
 __all__ = [
     "Rig", "Feedback", "GoalOutsideLimits", "RigError", "ServoMissing", "ModelMismatch",
-    "BusError", "ServoError", "BusTimeout", "LIMIT_TOLERANCE_RAD",
+    "BusError", "ServoError", "BusTimeout", "LIMIT_TOLERANCE_RAD", "IMPLAUSIBLE_BEYOND_LIMITS_RAD",
 ]
 
 # Goals may sit this far outside a limit (planner rounding) and still pass [rad] (~0.00006 deg).
@@ -38,6 +38,10 @@ LIMIT_TOLERANCE_RAD = 1e-6
 # Hardware profile cap as a multiple of the config's joint limits: a second line of defence
 # behind the planner that never slows a trajectory that already respects the limits.
 PROFILE_HEADROOM = 1.5
+# A joint read this far beyond its limits while it is driven [rad] is a reading no servo holding
+# a goal inside them gives (a corrupt Present Position, or a horn that slipped): a fault, so the
+# run stops safely instead of streaming on against it.
+IMPLAUSIBLE_BEYOND_LIMITS_RAD = math.radians(30.0)
 
 
 # Datasheet no-load speed [rev/min] at the rated supply [V] (ROBOTIS e-manual, specifications).
@@ -152,6 +156,8 @@ class Rig:
         hold where they are."""
         if self.enabled:
             return
+        for i in self.ids:  # a servo already in an Alert (its hardware error) is refused before anything is written
+            self.bus.read(i, "Present Position")
         for joint in self.joints:
             model = self.bus.model(joint.servo_id)
             if self.profile == "limits":
@@ -258,7 +264,17 @@ class Rig:
         ServoError (its ``values`` hold the full read) unless ``allow_alert``."""
         self._configure_feedback()
         raw = self.bus.read_feedback(self.ids, fast=True, allow_alert=allow_alert)
-        return self._decode(raw)
+        fb = self._decode(raw)
+        if self.enabled:
+            for k, (joint, i) in enumerate(zip(self.joints, self.ids)):
+                lo, hi = joint.limits
+                beyond = max(lo - fb.theta[k], fb.theta[k] - hi)
+                if not beyond <= IMPLAUSIBLE_BEYOND_LIMITS_RAD:       # (NaN too)
+                    raise BusError(i, f"feedback read: joint {joint.name!r} reads {math.degrees(fb.theta[k]):.2f} deg, "
+                                      f"{math.degrees(beyond):.0f} deg beyond its limits [{math.degrees(lo):g}, "
+                                      f"{math.degrees(hi):g}] deg while driven inside them: a corrupt reading or a "
+                                      "slipped horn")
+        return fb
 
     def _decode(self, raw) -> Feedback:
         theta = np.empty(3)

@@ -17,6 +17,9 @@ Fault injection (thread-safe, for tests; each takes the servo id):
     drop_replies(id, count=1)     next ``count`` replies are not sent (the write still happens)
     delay_replies(id, s, count=1) next ``count`` replies are sent ``s`` seconds late
     silence(id, silent=True)      the servo falls off the bus (ignores everything) / comes back
+    reshape_replies(id, fn, count=1)  next ``count`` replies carry ``fn(error byte, params) ->
+                                  (error byte, params)`` with a valid CRC: a servo answering wrongly
+                                  (in a Fast Sync Read reply the params keep their length)
     hardware_error(id, kind)      Servo.hardware_fault(kind): error bit, shutdown, Alert bit
     supply_voltage(volts)         every servo's supply (Servo.supply_voltage): Input Voltage error
     unplug()                      the pty closes, as a U2D2 pulled out (``unplugged`` is then set)
@@ -84,6 +87,7 @@ class _Faults:
     drop: dict[int, int] = field(default_factory=lambda: defaultdict(int))
     delay: dict[int, list[float]] = field(default_factory=lambda: defaultdict(list))
     silent: set[int] = field(default_factory=set)
+    reshape: dict[int, list] = field(default_factory=lambda: defaultdict(list))
 
 
 class Emulator(DeskBus):
@@ -187,6 +191,17 @@ class Emulator(DeskBus):
     def silence(self, servo_id: int, silent: bool = True) -> None:
         with self._lock:
             (self._faults.silent.add if silent else self._faults.silent.discard)(servo_id)
+
+    def reshape_replies(self, servo_id: int, fn, count: int = 1) -> None:
+        with self._lock:
+            self._faults.reshape[servo_id] += [fn] * int(count)
+
+    def _reshaped(self, servo_id: int, error: int, params: bytes) -> tuple[int, bytes]:
+        queue = self._faults.reshape.get(servo_id)
+        if not queue:
+            return error, params
+        error, params = queue.pop(0)(error, bytes(params))
+        return int(error) & 0xFF, bytes(params)
 
     def hardware_error(self, servo_id: int, kind: str) -> None:
         with self._lock:
@@ -305,7 +320,7 @@ class Emulator(DeskBus):
         """A status packet from ``servo`` (under ``as_id``, default its id) after faults are
         applied (None = nothing sent)."""
         sid = servo.id if as_id is None else as_id
-        packet = P.build_status(sid, servo.error_byte(error), params)
+        packet = P.build_status(sid, *self._reshaped(sid, servo.error_byte(error), params))
         return self._apply_faults(sid, packet)
 
     def _apply_faults(self, servo_id: int, packet: bytes) -> bytes | None:
@@ -462,7 +477,8 @@ class Emulator(DeskBus):
                 break
             s.note_packet(now)
             err, data = s.read_bytes(address, length)
-            parts.append((s, s.error_byte(err), data if not err else bytes(length)))
+            err_byte, data = self._reshaped(s.id, s.error_byte(err), data if not err else bytes(length))
+            parts.append((s, err_byte, data[:length].ljust(length, b"\0")))
         if not parts:
             return
         n_full = len(requests)

@@ -15,7 +15,8 @@ from dynamixel_sdk import COMM_SUCCESS, PacketHandler
 from controller.config import load_rig, rig_from_dict
 from controller.planner import Planner
 from controller.recording import Recorder, read_recording, recording_columns
-from controller.rig import GoalOutsideLimits, ModelMismatch, Rig, ServoMissing
+from controller.dynamixel import FEEDBACK_ITEMS
+from controller.rig import GoalOutsideLimits, ModelMismatch, Rig, ServoError, ServoMissing
 from controller.rotation import angle_between, quat_from_euler
 from controller.stream import LATE_FRACTION, ReplayTimeline, Segment, Streamer
 from sim.backend import SteppedVirtualClock, start
@@ -263,6 +264,33 @@ def test_servo_hardware_error_stops_the_others_safely(camera, sim_ideal):
     assert "servo 2" in res.fault and "overload" in res.fault
     assert res.t[-1] < traj.duration
     _assert_stop_within_limits(camera, res, streamer)
+
+
+def test_a_reading_far_beyond_the_limits_mid_move_stops_safely(camera, sim_ideal):
+    # (a Present Position of 0x7FFFFFFF ticks was streamed on against: "done", with 100 limit
+    # violations and a final error of 180 deg)
+    assert FEEDBACK_ITEMS[0] == "Present Position"         # the first 4 bytes of the feedback read
+    def hook(t):
+        if abs(t - 0.3) < 1e-9:
+            sim_ideal.emulator.reshape_replies(2, lambda error, params: (error, b"\xff\xff\xff\x7f" + params[4:]))
+
+    res, streamer, traj = _run_with_hook(camera, sim_ideal, hook)
+    assert res.exit_reason == "bus_error" and res.t[-1] < traj.duration
+    assert res.fault.startswith("servo 2: feedback read: joint 'roll' reads ") and "beyond its limits" in res.fault
+    _assert_stop_within_limits(camera, res, streamer)
+
+
+def test_a_servo_already_in_an_alert_is_refused_before_anything_is_written(camera, sim_ideal):
+    sim_ideal.emulator.hardware_error(2, "overload")
+    goals = _goal_registers(sim_ideal)
+    rig = Rig(camera.with_port(sim_ideal.port))
+    try:
+        with pytest.raises(ServoError, match=r"servo 2: read Present Position: Alert: hardware error overload"):
+            rig.enable()
+    finally:
+        rig.close()
+    assert [s.get("Torque Enable") for s in sim_ideal.servos] == [0, 0, 0]   # (once: torque on, then goals)
+    assert _goal_registers(sim_ideal) == goals
 
 
 def test_communication_timeout_stops(camera, sim_ideal, sdk_port):

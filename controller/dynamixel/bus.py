@@ -103,6 +103,7 @@ class DynamixelBus(GroupAccess, DiscoveryAccess):
         self._feedback: dict[int, FeedbackBlock] = {}
         self._plans: dict[tuple, object] = {}
         self._fast_split: dict[tuple[int, ...], tuple[tuple[int, ...], tuple[int, ...]]] = {}
+        self._reading_hardware: set[int] = set()    # ids whose Hardware Error Status is being read for an Alert
         if warn_latency:
             latency = ftdi_latency_ms(port)
             if latency is not None and latency >= 16:
@@ -273,24 +274,31 @@ class DynamixelBus(GroupAccess, DiscoveryAccess):
         names: tuple[str, ...] = ()
         if alert:
             self.counters.alerts += 1
-            if hardware is None:
+            if hardware is None and dxl_id not in self._reading_hardware:
+                # (that read's reply carries the same error byte: it must neither raise for it nor,
+                # finding the model unknown, ping and come back here: once per Alert)
+                self._reading_hardware.add(dxl_id)
                 try:
                     hardware = self._read_raw(dxl_id, self._item(dxl_id, "Hardware Error Status"),
-                                              check_alert=False)
+                                              check_alert=False, check_error=False)
                 except PortError:
                     raise                    # the port went: that, not the servo, is the news
                 except BusError:
                     hardware = None
+                finally:
+                    self._reading_hardware.discard(dxl_id)
             names = decode_hardware_error(hardware) if hardware is not None else ()
             advice = "".join(f"{HARDWARE_ADVICE[n]}, " for n in names if n in HARDWARE_ADVICE)
             parts.append("Alert: hardware error " + (", ".join(names) if names else
-                                                     "(Hardware Error Status unreadable)")
+                                                     "(Hardware Error Status unreadable)" if hardware is None
+                                                     else f"(Hardware Error Status reads {hardware})")
                          + f"; {advice}then reboot the servo to clear it")
         return ServoError(dxl_id, f"{what}: " + "; ".join(parts), error_number=number, alert=alert,
                           hardware_errors=names, values=values)
 
-    def _transfer(self, dxl_id, what: str, attempt, *, check_alert: bool = True):
-        """Run ``attempt() -> (result, error, value)`` up to 1 + retries times."""
+    def _transfer(self, dxl_id, what: str, attempt, *, check_alert: bool = True, check_error: bool = True):
+        """Run ``attempt() -> (result, error, value)`` up to 1 + retries times; ServoError for an
+        error number in the reply (unless not ``check_error``) or its Alert bit (if ``check_alert``)."""
         self._check_open()
         last: BusError | None = None
         for k in range(1 + self.retries):
@@ -302,7 +310,7 @@ class DynamixelBus(GroupAccess, DiscoveryAccess):
                 if error & 0x7F == 3 and k < self.retries:      # our packet arrived corrupt: resend
                     self.counters.servo_errors += 1
                     continue
-                if error & 0x7F or (check_alert and error & ALERT_BIT):
+                if check_error and error & 0x7F or (check_alert and error & ALERT_BIT):
                     raise self._servo_error(dxl_id, error, what)
                 return value
             last = self._comm_error(dxl_id, result, what)
@@ -336,19 +344,29 @@ class DynamixelBus(GroupAccess, DiscoveryAccess):
                 break
         return result, (rx[8] if result == D.COMM_SUCCESS else 0), rx
 
-    def _read_raw(self, dxl_id: int, item: Item, check_alert: bool = True) -> int:
+    def _read_raw(self, dxl_id: int, item: Item, check_alert: bool = True, check_error: bool = True) -> int:
         return decode_value(item, self._read_bytes(dxl_id, item.address, item.size, item.name,
-                                                   check_alert))
+                                                   check_alert, check_error))
 
     def _read_bytes(self, dxl_id: int, address: int, length: int, what: str,
-                    check_alert: bool = True) -> bytes:
+                    check_alert: bool = True, check_error: bool = True) -> bytes:
         def attempt():
-            data, result, error = self._ph.readTxRx(self._port, dxl_id, address, length)
-            if result == D.COMM_SUCCESS and not error & 0x7F and len(data) != length:
-                result = D.COMM_RX_CORRUPT
-            return result, error, data
+            # (the SDK's readTxRx slices the data out of a buffer that still holds the CRC: a reply
+            # one byte short read its CRC as data; the packet's own length field says how many)
+            # (a packet: FF FF FD 00, id [4], length [5:7], instruction [7], then error [8] and data [9:])
+            tx = [0xFF, 0xFF, 0xFD, 0x00, dxl_id, 7, 0, D.INST_READ,
+                  address & 0xFF, address >> 8, length & 0xFF, length >> 8, 0, 0]
+            rx, result, _ = self._ph.txRxPacket(self._port, tx)
+            if result != D.COMM_SUCCESS:
+                return result, 0, b""
+            error = rx[8]
+            count = (rx[5] | rx[6] << 8) - 4                  # less the instruction, error and CRC bytes
+            if count != length and (not error & 0x7F or not check_error):
+                return D.COMM_RX_CORRUPT, error, b""
+            return result, error, bytes(rx[9:9 + length])
 
-        return bytes(self._transfer(dxl_id, f"read {what}", attempt, check_alert=check_alert))
+        return bytes(self._transfer(dxl_id, f"read {what}", attempt, check_alert=check_alert,
+                                    check_error=check_error))
 
     def _write_bytes(self, dxl_id: int, address: int, data: bytes, what: str) -> None:
         params = bytes([address & 0xFF, address >> 8]) + data

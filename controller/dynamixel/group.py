@@ -96,6 +96,8 @@ class GroupAccess:
             if result != D.COMM_SUCCESS:
                 raise self._comm_error(None, result, what)
             waiting = set(pending)
+            resend = set()           # servos that got our packet corrupt (error 3): asked again
+            malformed = None         # the servo whose reply was malformed (it, not the last one waited for)
             # Take status packets in whatever order they come, by id: the SDK's readRx would
             # throw away the next servo's reply while waiting for a missing one.
             while waiting:
@@ -106,19 +108,24 @@ class GroupAccess:
                 if i not in waiting:
                     continue
                 n_params = (rx[5] | rx[6] << 8) - 4
-                if rx[8] & 0x7F or n_params == lengths[i]:
+                if rx[8] & 0x7F == 3 and k < self.retries:      # our packet arrived corrupt: resend
+                    self.counters.servo_errors += 1
+                    resend.add(i)
+                    waiting.discard(i)
+                elif rx[8] & 0x7F or n_params == lengths[i]:
                     got[i] = (rx[8], bytes(rx[9: 9 + lengths[i]]))
                     waiting.discard(i)
                 else:
-                    result = D.COMM_RX_CORRUPT
+                    result, malformed = D.COMM_RX_CORRUPT, i
                     break
             self._port.is_using = False
-            for i in pending:
-                if i in waiting:
-                    failure = self._comm_error(i, result if result != D.COMM_SUCCESS else D.COMM_RX_CORRUPT, what)
-            if not waiting:
+            failed = {i: self._comm_error(i, result if result != D.COMM_SUCCESS else D.COMM_RX_CORRUPT, what)
+                      for i in pending if i in waiting}
+            if failed:
+                failure = failed.get(malformed, next(iter(failed.values())))
+            if not waiting and not resend:
                 return got
-            pending = tuple(i for i in pending if i in waiting)
+            pending = tuple(i for i in pending if i in waiting or i in resend)
         raise failure
 
     def _fast_sync_read(self, address: int, length: int, ids: tuple[int, ...], what: str

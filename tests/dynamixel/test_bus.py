@@ -236,3 +236,46 @@ def test_needs_stuffing_only_for_a_header_inside_the_packet():
     assert needs_stuffing(0xFF, bytes([0xFF, 0xFD]))        # the instruction byte starts the header
     body = bytes([D.INST_WRITE, 116, 0, 0xFF, 0xFF, 0xFD, 0x00])
     assert unstuff(stuff(body)) == body and b"\xff\xff\xfd\xfd" in stuff(body)
+
+
+# ---- replies a servo gets wrong, with a valid CRC (Emulator.reshape_replies) ---------------------
+
+
+def test_an_error_number_with_the_alert_bit_is_one_servo_error(emu):
+    # (the Alert made the driver read Hardware Error Status, whose reply carried the same error
+    # number: a RecursionError, an internal error in every command)
+    emu.reshape_replies(2, lambda error, params: (0x81, params), count=20)
+    with DynamixelBus(emu.port, 1_000_000, timeout_ms=250, retries=2) as bus:     # the model not yet known
+        with pytest.raises(ServoError, match=r"^servo 2: ping: Result Fail .*; Alert: hardware error") as info:
+            bus.ping(2)
+        assert info.value.error_number == 1 and info.value.alert
+        emu.clear_faults()
+        bus.ping(2)
+        emu.reshape_replies(2, lambda error, params: (0x84, params), count=20)
+        with pytest.raises(ServoError, match=r"^servo 2: read Present Position: Data Range Error .*; Alert: "
+                                             r"hardware error \(Hardware Error Status reads 0\)"):
+            bus.read(2, "Present Position")
+
+
+@pytest.mark.parametrize("reshape", [lambda e, p: (e, p[:-1]), lambda e, p: (e, p + b"\0")],
+                         ids=["a byte short", "a byte long"])
+def test_a_reply_of_the_wrong_length_is_corrupt_never_data(emu, bus, reshape):
+    # (a reply one byte short read its CRC as the value's last byte, silently)
+    bus.ping(2)                                             # (its model known: a read is one packet)
+    emu.reshape_replies(2, reshape, count=3)                # every try of one read
+    with pytest.raises(BusCRCError, match="servo 2: read Present Position: corrupt or incomplete"):
+        bus.read(2, "Present Position")
+    emu.reshape_replies(2, reshape, count=1)                # once: the retry reads it right
+    assert bus.read(2, "Present Position") == 2048
+    emu.reshape_replies(2, reshape, count=3)
+    with pytest.raises(BusCRCError, match="^servo 2: sync read Present Position: corrupt"):    # (it said servo 3)
+        bus.sync_read("Present Position", [1, 2, 3])
+
+
+def test_a_group_read_asks_again_where_its_packet_arrived_corrupt(emu, bus):
+    # (a one-off error 3 ended a move, though single reads resend on it)
+    assert bus.sync_read("Present Position", [1, 2, 3]) == {1: 2048, 2: 2048, 3: 2048}   # (models known)
+    emu.reshape_replies(2, lambda error, params: (3, b""), count=1)     # error 3: the servo got a bad CRC
+    retries = bus.counters.retries
+    assert bus.sync_read("Present Position", [1, 2, 3]) == {1: 2048, 2: 2048, 3: 2048}
+    assert bus.counters.retries == retries + 1
