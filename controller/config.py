@@ -42,7 +42,7 @@ MAX_CONFIG_BYTES = 16 * 1024 * 1024
 # - bus.timeout_ms: a status packet comes within a few ms (wire time + Return Delay Time <= 0.5 ms
 #   + USB latency <= 16 ms); 10 s is longer than any adapter needs and than a stream can wait, and
 #   keeps the port's deadline (now + timeout) a time the clock can hold.
-TIMEOUT_MS_RANGE = (0.0, 10_000.0)                # (0, 10000]: 0 itself is refused
+TIMEOUT_MS_RANGE = (1.0, 10_000.0)                # (a reply takes at least the USB adapter's latency, 1 ms)
 # - control.rate_hz: a goal stream slower than 10 Hz is no stream (a move of a few tenths of a
 #   second would be one sample, the rig left short of its goal); 2000 Hz is the ceiling it had.
 RATE_HZ_RANGE = (10.0, 2000.0)
@@ -324,7 +324,7 @@ def rig_from_dict(data: dict, path) -> RigConfig:
     bus = BusConfig(
         port=bus_r.get("port", str, check=lambda v: None if v.strip() else "must not be empty"),
         baudrate=bus_r.get("baudrate", int, check=_baudrate),
-        timeout_ms=bus_r.get("timeout_ms", float, 20.0, check=_within(*TIMEOUT_MS_RANGE, "ms", low_open=True)),
+        timeout_ms=bus_r.get("timeout_ms", float, 20.0, check=_within(*TIMEOUT_MS_RANGE, "ms")),
         retries=bus_r.get("retries", int, 2, check=lambda v: None if 0 <= v <= 10 else f"must be 0..10, got {v}"),
     )
     bus_r.finish()
@@ -340,7 +340,10 @@ def rig_from_dict(data: dict, path) -> RigConfig:
     ctl.finish()
 
     pay = top.table_of("payload", required=False)
-    mount = quat_from_euler(pay.vector("mount_rpy_deg", 3, np.zeros(3)), "xyz", degrees=True)
+    mount_rpy = pay.vector("mount_rpy_deg", 3, np.zeros(3))
+    if np.abs(mount_rpy).max() > 360.0:
+        raise pay.error("mount_rpy_deg", f"each angle within a turn (-360..360 deg), got {mount_rpy.tolist()}")
+    mount = quat_from_euler(mount_rpy, "xyz", degrees=True)
     boresight = pay.direction("boresight", None)
     pay.finish()
 

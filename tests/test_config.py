@@ -235,8 +235,10 @@ def _load_strict(file):
 OUT_OF_RANGE = [
     (("bus", "baudrate"), 4_500_000,
      r"bus\.baudrate: 4500000: dynamixel-sdk cannot talk at this speed .*; use one of 9600, .*, 4000000$"),
-    (("bus", "timeout_ms"), 1e308, r"bus\.timeout_ms: must be in \(0, 10000\] ms, got 1e\+308$"),
-    (("bus", "timeout_ms"), 10_000.5, r"bus\.timeout_ms: must be in \(0, 10000\] ms, got 10000\.5$"),
+    (("bus", "timeout_ms"), 1e308, r"bus\.timeout_ms: must be in \[1, 10000\] ms, got 1e\+308$"),
+    (("bus", "timeout_ms"), 10_000.5, r"bus\.timeout_ms: must be in \[1, 10000\] ms, got 10000\.5$"),
+    (("bus", "timeout_ms"), 1e-300, r"bus\.timeout_ms: must be in \[1, 10000\] ms, got 1e-300$"),
+    (("payload", "mount_rpy_deg"), [1e308, 0, 0], r"payload\.mount_rpy_deg: each angle within a turn"),
     (("control", "rate_hz"), 1, r"control\.rate_hz: must be in \[10, 2000\] Hz, got 1$"),
     (("control", "rate_hz"), 0.5, r"control\.rate_hz: must be in \[10, 2000\] Hz, got 0\.5$"),
     (("control", "rate_hz"), 1e-300, r"control\.rate_hz: must be in \[10, 2000\] Hz, got 1e-300$"),
