@@ -8,14 +8,14 @@ own attitude as the target, the recording, and the run's figures.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from controller.figures import summary as run_summary
 from controller.kinematics import UnreachableError
 from controller.planner import JointTrajectory, Planner, PlanReport
-from controller.session import Session, check_output_paths, play, read_start
+from controller.session import Session, check_output_paths, close_session, finishing, play, read_start, write_output
 from controller.stream import ReplayTimeline, Segment, StreamResult
 
 __all__ = ["replay", "plan_log", "lead_in", "auto_speed", "ReplayOutcome", "PlanError", "MIN_AUTO_SPEED",
@@ -42,6 +42,7 @@ class ReplayOutcome:
     trajectory: JointTrajectory
     plan: PlanReport
     exit_reason: str
+    problems: list = field(default_factory=list)   # outputs that could not be written, a line each
 
 
 def plan_log(cfg, window, note=None, start_theta=None) -> tuple[JointTrajectory, PlanReport]:
@@ -138,14 +139,18 @@ def replay(cfg, window, *, clock: str = "wall", dry_run: bool = False, record=No
         res = play(session, segments, record=record, render=render, progress=progress, figures=figures_of,
                    watch=watch)
     finally:
-        videos = session.close()
+        problems: list[str] = []
+        with finishing():
+            videos = close_session(session, render, problems)
     figures = figures_of(res)
     if report:
         from controller.plots import write_report
-        write_report(report, cfg, res, title=f"replay of {window.log.path}")
-        figures["report"] = str(report)
+        with finishing():
+            if write_output("--report", report, lambda: write_report(report, cfg, res,
+                                                                     title=f"replay of {window.log.path}"), problems):
+                figures["report"] = str(report)
     if record:
         figures["recording"] = str(record)
     if videos:
         figures["video"] = str(videos[0])
-    return ReplayOutcome(figures, res, traj, plan, res.exit_reason)
+    return ReplayOutcome(figures, res, traj, plan, res.exit_reason, problems)

@@ -10,9 +10,12 @@ command, controller.replay and controller.validate.
 """
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import importlib.metadata
 import math
+import signal
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -23,7 +26,7 @@ from controller.rig import Rig, RigError
 from controller.stream import StreamResult, Streamer
 
 __all__ = ["Session", "SessionError", "EnableError", "find_simulator", "read_start", "play", "check_output_paths",
-           "check_writable", "check_png", "MEASURED_LIMIT_TOLERANCE_RAD", "SIM_TIMEOUT_MS", "SIM_VIRTUAL_TIMEOUT_MS",
+           "check_writable", "check_png", "write_output", "close_session", "finishing", "MEASURED_LIMIT_TOLERANCE_RAD", "SIM_TIMEOUT_MS", "SIM_VIRTUAL_TIMEOUT_MS",
            "AT_STOP_TOLERANCE_RAD"]
 
 # A measured joint this far beyond a position limit counts as a violation [rad] (2 servo ticks).
@@ -204,6 +207,42 @@ def check_output_paths(cfg, *, record=None, report=None, render=None) -> None:
             check_writable(f"--{flag}", value)
     if report:
         check_png("--report", report)
+
+
+@contextlib.contextmanager
+def finishing():
+    """While a run that has stopped writes its outputs and figures: Ctrl-C and SIGTERM are held
+    off (main thread only), so the outputs and the figures are not lost to a second Ctrl-C (it once
+    ended them as "interrupted before any motion"); the old handlers come back after."""
+    old = {}
+    if threading.current_thread() is threading.main_thread():
+        for s in (signal.SIGINT, signal.SIGTERM):
+            old[s] = signal.signal(s, lambda signum, frame: None)
+    try:
+        yield
+    finally:
+        for s, handler in old.items():
+            signal.signal(s, handler)
+
+
+def write_output(option: str, path, write, problems: list) -> bool:
+    """Run ``write()``, writing an output after a run (a report, a video): an OSError (a full disk,
+    a pipe closed) becomes a line in ``problems`` naming ``option`` and ``path``, so that the run's
+    figures are still printed (it once ended them in an internal error). True when written."""
+    try:
+        write()
+        return True
+    except OSError as exc:
+        problems.append(f"{option} {path}: cannot write it ({exc.strerror or exc})")
+        return False
+
+
+def close_session(session, render, problems: list) -> list:
+    """``session.close()``'s video paths; a video that could not be written is a line in
+    ``problems`` (see write_output)."""
+    videos = []
+    write_output("--render", render, lambda: videos.extend(session.close()), problems)
+    return videos
 
 
 def check_png(option: str, path) -> None:

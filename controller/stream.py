@@ -204,23 +204,28 @@ class StreamResult:
 
 
 class _Interrupt:
-    """SIGINT sets an event while the loop runs (main thread only); restores the old handler."""
+    """SIGINT and SIGTERM set an event while the loop runs (main thread only: the run then stops
+    safely, as on Ctrl-C, where SIGTERM once killed it mid-move); restores the old handlers."""
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
     def __init__(self, event: threading.Event):
         self.event = event
-        self._old = None
+        self._old = {}
 
     def __enter__(self):
         if threading.current_thread() is threading.main_thread():
-            try:
-                self._old = signal.signal(signal.SIGINT, lambda signum, frame: self.event.set())
-            except ValueError:
-                self._old = None
+            for s in self.SIGNALS:
+                try:
+                    self._old[s] = signal.signal(s, lambda signum, frame: self.event.set())
+                except ValueError:
+                    pass
         return self
 
     def __exit__(self, *exc):
-        if self._old is not None:
-            signal.signal(signal.SIGINT, self._old)
+        for s, old in self._old.items():
+            signal.signal(s, old)
+        self._old = {}
         return False
 
 

@@ -204,14 +204,24 @@ class SimBackend:
         return _FrameSource(self.sim_rig, camera, width, height)
 
     def close(self) -> list[Path]:
-        """Finish videos (returns their paths) and stop the emulator."""
-        paths = []
-        for hook in self._videos:
-            p = hook.close()
-            if p is not None:
-                paths.append(p)
-        self._videos = []
-        self.emulator.stop()
+        """Finish videos (returns their paths) and stop the emulator. An OSError writing a video
+        (a full disk, a closed pipe to the encoder) is raised after every other video is finished
+        and the emulator stopped."""
+        paths, failed = [], None
+        try:
+            for hook in self._videos:
+                try:
+                    p = hook.close()
+                except OSError as exc:
+                    failed = failed or exc
+                    continue
+                if p is not None:
+                    paths.append(p)
+        finally:
+            self._videos = []
+            self.emulator.stop()
+        if failed is not None:
+            raise failed
         return paths
 
     def __enter__(self) -> "SimBackend":

@@ -242,14 +242,16 @@ def test_stop_event_stops_within_limits_and_records_every_tick(camera, sim_ideal
     np.testing.assert_allclose(np.diff(rec["t_s"]), 1.0 / camera.rate_hz, atol=2e-6)
 
 
-def test_sigint_stops_safely(camera, sim_ideal):
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_sigint_and_sigterm_stop_safely(camera, sim_ideal, signum):
+    # (SIGTERM, what a service manager or `kill` sends, once killed the run mid-move)
     def hook(t):
         if abs(t - 0.3) < 1e-9:
-            os.kill(os.getpid(), signal.SIGINT)
+            os.kill(os.getpid(), signum)
 
-    old = signal.getsignal(signal.SIGINT)
+    old = signal.getsignal(signum)
     res, streamer, traj = _run_with_hook(camera, sim_ideal, hook)
-    assert signal.getsignal(signal.SIGINT) is old             # handler restored
+    assert signal.getsignal(signum) is old                    # handler restored
     assert res.exit_reason == "interrupted" and "Ctrl-C" in res.fault
     _assert_stop_within_limits(camera, res, streamer)
 

@@ -8,12 +8,13 @@ import numpy as np
 
 from controller.cli.inputs import add_log_options, add_outputs, add_target, check_reachable, log_window, target_quat
 from controller.cli.output import EXIT_OK, BadInput, Progress
-from controller.cli.runs import command_errors, finish_run, open_rig, play_segments, run_figures, start_of
+from controller.cli.runs import command_errors, finish_run, open_rig, outputs_lost, play_segments, run_figures, start_of
 from controller.figures import human_summary, summary
 from controller.kinematics import UnreachableError
 from controller.replay import auto_speed, plan_log
 from controller.rotation import angle_between
-from controller.session import Session, check_output_paths, check_png, check_writable
+from controller.session import (Session, check_output_paths, check_png, check_writable, close_session, finishing,
+                                write_output)
 from controller.stream import Segment
 
 __all__ = ["register", "cmd_point", "cmd_home", "cmd_plan", "POINT_SETTLE_S"]
@@ -83,15 +84,16 @@ def cmd_point(args, cfg, out) -> int:
     check_reachable(cfg, q)
     if args.duration is not None and (not math.isfinite(args.duration) or args.duration <= 0):
         raise BadInput(f"--duration must be a positive number of seconds, got {args.duration:g}")
-    res, traj, videos = _play_move(args, cfg, "point", lambda c, start: _timed(_plan_move(c, start, q)[0], args.duration),
-                                   settle_s=POINT_SETTLE_S)
+    res, traj, videos, problems = _play_move(args, cfg, "point",
+                                             lambda c, start: _timed(_plan_move(c, start, q)[0], args.duration),
+                                             settle_s=POINT_SETTLE_S)
     extra = {}
     if res.ticks:
         final = float(np.degrees(angle_between(q, res.meas_q[-1])))
         extra["final_error_deg"] = (final, f"final attitude error {final:.3f}° (target vs measured)")
     if videos:
         extra["video"] = (str(videos[0]), f"video: {videos[0]}")
-    return finish_run(cfg, args, res, ("point",), [traj], 0, None, out, "point", extra)
+    return finish_run(cfg, args, res, ("point",), [traj], 0, None, out, "point", extra, problems)
 
 
 def cmd_plan(args, cfg, out) -> int:
@@ -140,30 +142,34 @@ def cmd_plan(args, cfg, out) -> int:
         except OSError as exc:
             raise BadInput(f"--out {args.out}: {exc.strerror or exc}") from None
         figures["trajectory_csv"] = str(args.out)
+    problems: list[str] = []
     if args.plot:
         from controller.plots import write_plan_report
-        write_plan_report(args.plot, cfg, traj, report, title="plan")
-        figures["plot"] = str(args.plot)
+        if write_output("--plot", args.plot, lambda: write_plan_report(args.plot, cfg, traj, report, title="plan"),
+                        problems):
+            figures["plot"] = str(args.plot)
     figures["notes"] = list(report.notes)
     human = human_summary(figures) + "".join(f"\n  {k}: {figures[k]}" for k in ("trajectory_csv", "plot") if k in figures)
     if args.log is not None:
         human += (f"\n  planned at {speed:.3f} x real time; max exact speed {figures.get('max_exact_speed', 0):.3f} "
                   f"(the fastest it follows the whole log within 0.05°)")
     out.result(figures, human)
-    return EXIT_OK
+    return outputs_lost(problems, out, EXIT_OK)
 
 
 def cmd_home(args, cfg, out) -> int:
     from controller.planner import Planner
     home = np.clip(np.zeros(3), cfg.limits.low, cfg.limits.high)
-    res, traj, videos = _play_move(args, cfg, "home", lambda c, start: Planner.from_config(c).joint_move(start, home))
+    res, traj, videos, problems = _play_move(args, cfg, "home",
+                                             lambda c, start: Planner.from_config(c).joint_move(start, home))
     extra = {"video": (str(videos[0]), f"video: {videos[0]}")} if videos else None
-    return finish_run(cfg, args, res, ("home",), [traj], 0, None, out, "home", extra)
+    return finish_run(cfg, args, res, ("home",), [traj], 0, None, out, "home", extra, problems)
 
 
 def _play_move(args, cfg, name: str, plan, settle_s: float = 0.05):
     """Open the config's rig, plan a move from where it is (``plan(cfg, start_joints_rad)`` ->
-    JointTrajectory) and play it with the command's outputs; (StreamResult, trajectory, videos)."""
+    JointTrajectory) and play it with the command's outputs; (StreamResult, trajectory, videos,
+    problems: a line for a video that could not be written)."""
     _outputs(args, cfg)
     with command_errors(cfg.bus.port):
         session = Session(cfg, args.clock)
@@ -172,5 +178,7 @@ def _play_move(args, cfg, name: str, plan, settle_s: float = 0.05):
         res = play_segments(session, [Segment(traj, None, name)], args, Progress(not args.json, name), name,
                             settle_s=settle_s, figures=run_figures(cfg, (name,), [traj], 0, None))
     finally:
-        videos = session.close()
-    return res, traj, videos
+        problems: list[str] = []
+        with finishing():
+            videos = close_session(session, getattr(args, "render", None), problems)
+    return res, traj, videos, problems

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from controller.cli.inputs import add_log_options, add_outputs, log_window
 from controller.cli.output import BadInput, Progress
-from controller.cli.runs import command_errors, end_of_run, print_run
+from controller.cli.runs import command_errors, end_of_run, outputs_lost, print_run
 from controller.replay import auto_speed, replay
 
 __all__ = ["register", "cmd_replay"]
@@ -63,4 +63,5 @@ def cmd_replay(args, cfg, out) -> int:
         s["max_exact_speed"] = min(1.0, best)
     line = f"played at {s['speed']:.3f} x real time; max exact speed {s.get('max_exact_speed', 0):.3f}"
     print_run(s, out, {"speed": (s["speed"], line)})
-    return 0 if outcome.result is None else end_of_run(outcome.result, out)
+    code = 0 if outcome.result is None else end_of_run(outcome.result, out)
+    return outputs_lost(outcome.problems, out, code)

@@ -13,11 +13,11 @@ from controller.figures import human_summary, summary
 from controller.logs import LogError
 from controller.replay import PlanError
 from controller.rig import GoalOutsideLimits, RigError, ServoMissing
-from controller.session import EnableError, Session, SessionError, play, read_start
+from controller.session import EnableError, Session, SessionError, finishing, play, read_start, write_output
 from controller.stream import exit_reason_of
 
 __all__ = ["stop_signals", "command_errors", "as_command_error", "bus_fault", "open_rig", "start_of", "play_segments", "run_figures",
-           "finish_run", "print_run", "end_of_run"]
+           "finish_run", "print_run", "end_of_run", "outputs_lost"]
 
 
 @contextmanager
@@ -106,18 +106,29 @@ def run_figures(cfg, phases, trajs, dropped, plan_report):
     return lambda res: summary(cfg, res, phases, trajs, dropped, res.exit_reason, plan_report)
 
 
-def finish_run(cfg, args, res, phases, trajs, dropped, plan_report, out: Output, title: str, extra=None) -> int:
+def finish_run(cfg, args, res, phases, trajs, dropped, plan_report, out: Output, title: str, extra=None,
+               problems=()) -> int:
     """Print the run's figures (and write --report), say how a fault ended, return the exit status.
-    `extra`: figures to add at the end (dict), with a line each for the human output."""
+    `extra`: figures to add at the end (dict), with a line each for the human output; `problems`:
+    outputs of the run already lost (a line each, see controller.session.write_output)."""
+    problems = list(problems)
     figures = summary(cfg, res, phases, trajs, dropped, res.exit_reason, plan_report)
     if getattr(args, "report", None):
         from controller.plots import write_report
-        write_report(args.report, cfg, res, title=title)
-        figures["report"] = str(args.report)
+        with finishing():
+            if write_output("--report", args.report, lambda: write_report(args.report, cfg, res, title=title), problems):
+                figures["report"] = str(args.report)
     if getattr(args, "record", None):
         figures["recording"] = str(args.record)
     print_run(figures, out, extra)
-    return end_of_run(res, out)
+    return outputs_lost(problems, out, end_of_run(res, out))
+
+
+def outputs_lost(problems, out: Output, code: int) -> int:
+    """One line for each output a finished run could not write; the exit status at least 1 then."""
+    for line in problems:
+        out.error(line)
+    return max(code, 1) if problems else code
 
 
 def print_run(figures: dict, out: Output, extra=None) -> None:

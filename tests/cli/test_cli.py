@@ -238,6 +238,17 @@ def test_a_log_cut_off_while_written_plays_up_to_its_cut_with_allow_truncated(sh
     assert code == 0 and "1 passed" in out, (out, err)
 
 
+def test_a_report_that_cannot_be_written_after_the_run_keeps_its_figures(tmp_path, emulated, capsys):
+    # (a full disk once ended the run's figures in an internal error, after the rig had moved)
+    full = tmp_path / "full.png"
+    full.symlink_to("/dev/full")
+    code, out, err = _run(capsys, ["--port", emulated.port, "--json", "point", "--hpr", "10", "0", "0",
+                                   "--report", str(full)])
+    assert code == 1 and _one_line_error(err) == f"gimbal: --report {full}: cannot write it (No space left on device)"
+    figures = json.loads(out.splitlines()[-1])
+    assert figures["exit_reason"] == "done" and figures["samples"] > 10 and "report" not in figures
+
+
 def test_dry_run_replay_plans_and_moves_nothing(shared_logs, emulated, capsys, tmp_path):
     png = tmp_path / "plan.png"
     code, out, err = _run(capsys, ["--port", emulated.port, "--json", "replay",
