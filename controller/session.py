@@ -195,6 +195,9 @@ def check_output_paths(cfg, *, record=None, report=None, render=None) -> None:
     """Refuse outputs that cannot be written before anything moves: a recording needs a .csv or
     .mcap name, a report a .png name, a video the simulated rig and an .mp4/.gif name; every
     output's folder is created. SessionError naming the option."""
+    for flag, value in (("record", record), ("report", report), ("render", render)):
+        if value is not None and not str(value).strip():      # (an empty name once recorded nothing, silently)
+            raise SessionError(f"--{flag}: needs a file name, got an empty one")
     if record and Path(record).suffix.lower() not in SUFFIXES:
         raise SessionError(f"--record {record}: a recording ends in .csv or .mcap")
     if render:

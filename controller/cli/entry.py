@@ -1,8 +1,9 @@
 """The `gimbal` console script's first step: load the command (controller.cli.main) and run it,
 so that a Ctrl-C while its modules load is one line and exit 130, never a traceback."""
+import json
 import sys
 
-from controller.cli.output import EXIT_INTERRUPTED, PROG
+from controller.cli.output import EXIT_INTERRUPTED, PROG, wants_json
 
 __all__ = ["main"]
 
@@ -13,6 +14,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         from controller.cli.main import main as run
     except KeyboardInterrupt:
-        sys.stderr.write(f"{PROG}: interrupted while starting; nothing was sent to any servo\n")
+        line = "interrupted while starting; nothing was sent to any servo"
+        sys.stderr.write(f"{PROG}: {line}\n")
+        if wants_json(sys.argv[1:] if argv is None else argv):
+            print(json.dumps({"exit_reason": "interrupted", "error": line}), flush=True)
         return EXIT_INTERRUPTED
     return run(argv)

@@ -5,9 +5,9 @@ name), the command groups it dispatches to, and the exit status of every failure
 
 Exit status: 0 done; 1 a runtime or hardware fault (after a safe stop); 2 bad input (usage,
 config, log, unreachable target: a one-line reason on stderr and nothing sent to any servo);
-130 stopped by Ctrl-C (after a safe stop). Every input is validated and every trajectory planned
-before the bus is opened; the only bus traffic before the first goal is identification (ping) and
-reading where the joints are.
+130 stopped by Ctrl-C or SIGTERM (after a safe stop); 141 the output pipe was closed. Every
+input is validated and every trajectory planned before the bus is opened; the only bus traffic
+before the first goal is identification (ping) and reading where the joints are.
 
 ``--port sim`` (the bundled configs' default) starts the simulated rig in-process. The
 controller never imports the simulator: it finds it through the Python entry point group
@@ -32,7 +32,8 @@ from controller.cli.simulate import register as register_simulate
 from controller.cli.validate import register as register_validate
 from controller.cli.view import register as register_view
 from controller.cli.inputs import resolve_config
-from controller.cli.output import EXIT_BAD_INPUT, EXIT_FAULT, EXIT_INTERRUPTED, EXIT_OK, PROG, BadInput, Fault, Output
+from controller.cli.output import (EXIT_BAD_INPUT, EXIT_FAULT, EXIT_INTERRUPTED, EXIT_OK, EXIT_PIPE, PROG, BadInput, Fault,
+                                   Output, StdoutError, wants_json)
 from controller.config import ConfigError, load_rig
 from controller.dynamixel import BusError
 from controller.rig import RigError
@@ -90,7 +91,7 @@ def main(argv: list[str] | None = None) -> int:
     """Run the `gimbal` command with ``argv`` (default sys.argv[1:]); returns the exit status."""
     os.environ.setdefault("MUJOCO_GL", "egl")
     argv = list(sys.argv[1:] if argv is None else argv)
-    out = Output("--json" in argv)
+    out = Output(wants_json(argv))
     try:
         parser = build_parser()
         try:
@@ -122,6 +123,12 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         out.failure("interrupted", "interrupted before any motion")
         return EXIT_INTERRUPTED
+    except BrokenPipeError:                 # what read our output closed it: stop quietly, as a pipeline does
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())   # (nor a traceback at exit's flush)
+        return EXIT_PIPE
+    except StdoutError as exc:
+        out.error(exc.strerror)
+        return EXIT_FAULT
     except Exception as exc:                # a bug of ours: still one line, never a traceback
         if os.environ.get(DEBUG_ENV):
             raise

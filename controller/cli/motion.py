@@ -11,6 +11,7 @@ from controller.cli.output import EXIT_OK, BadInput, Progress
 from controller.cli.runs import command_errors, finish_run, open_rig, outputs_lost, play_segments, run_figures, start_of
 from controller.figures import human_summary, summary
 from controller.kinematics import UnreachableError
+from controller.planner.follow import MAX_GRID_SAMPLES
 from controller.replay import auto_speed, plan_log
 from controller.rotation import angle_between
 from controller.session import (Session, check_output_paths, check_png, check_writable, close_session, finishing,
@@ -84,6 +85,10 @@ def cmd_point(args, cfg, out) -> int:
     check_reachable(cfg, q)
     if args.duration is not None and (not math.isfinite(args.duration) or args.duration <= 0):
         raise BadInput(f"--duration must be a positive number of seconds, got {args.duration:g}")
+    if args.duration is not None and args.duration * cfg.rate_hz >= MAX_GRID_SAMPLES:
+        # (1e9 s once failed to allocate its ticks, after the rig was opened)
+        raise BadInput(f"--duration {args.duration:g} s: more than the {MAX_GRID_SAMPLES} control samples "
+                       f"({MAX_GRID_SAMPLES / cfg.rate_hz / 3600:.1f} h at {cfg.rate_hz:g} Hz) one move may hold")
     res, traj, videos, problems = _play_move(args, cfg, "point",
                                              lambda c, start: _timed(_plan_move(c, start, q)[0], args.duration),
                                              settle_s=POINT_SETTLE_S)

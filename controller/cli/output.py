@@ -6,10 +6,11 @@ from __future__ import annotations
 import json
 import sys
 
-__all__ = ["EXIT_OK", "EXIT_FAULT", "EXIT_BAD_INPUT", "EXIT_INTERRUPTED", "PROG", "BadInput", "Fault", "Output",
-           "Progress", "exit_code"]
+__all__ = ["EXIT_OK", "EXIT_FAULT", "EXIT_BAD_INPUT", "EXIT_INTERRUPTED", "EXIT_PIPE", "PROG", "BadInput", "Fault",
+           "Output", "StdoutError", "Progress", "exit_code", "wants_json"]
 
 EXIT_OK, EXIT_FAULT, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
+EXIT_PIPE = 141                 # 128 + SIGPIPE: what reads our output closed it (`gimbal ... | head -1`)
 PROG = "gimbal"
 
 
@@ -31,6 +32,15 @@ def exit_code(reason: str) -> int:
     return {"done": EXIT_OK, "interrupted": EXIT_INTERRUPTED}.get(reason, EXIT_FAULT)
 
 
+class StdoutError(OSError):
+    """Standard output could not be written (a full disk, a closed terminal): not a closed pipe."""
+
+
+def wants_json(argv) -> bool:
+    """--json among the arguments, as argparse takes it: whole or abbreviated (--js, --jso)."""
+    return any(a.startswith("--js") and "--json".startswith(a) for a in argv)
+
+
 class Output:
     """Where a command's results go: `result(data, human)` prints the human text, or under
     --json the data as one JSON object; `error(message)` one line on stderr."""
@@ -39,10 +49,16 @@ class Output:
         self.as_json = as_json
 
     def result(self, data: dict, human: str) -> None:
-        if self.as_json:
-            print(json.dumps(data, sort_keys=False), flush=True)
-        else:
-            print(human, flush=True)
+        self._print(json.dumps(data, sort_keys=False) if self.as_json else human)
+
+    @staticmethod
+    def _print(text: str) -> None:
+        try:
+            print(text, flush=True)
+        except BrokenPipeError:
+            raise
+        except OSError as exc:
+            raise StdoutError(exc.errno, f"cannot write standard output ({exc.strerror or exc})") from None
 
     def error(self, message: str) -> None:
         line = " ".join(str(message).split())          # one line, always
@@ -57,7 +73,7 @@ class Output:
             data = {"exit_reason": reason, "error": line}
             if fault:
                 data["fault"] = line
-            print(json.dumps(data), flush=True)
+            self._print(json.dumps(data))
 
 
 class Progress:

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import stat
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Mapping, Sequence
@@ -182,7 +183,8 @@ def detect_format(path: str | os.PathLike) -> str:
         return "dataflash"  # DataFlash text log
     if _looks_like_text(head):
         return "csv"
-    raise LogError(f"{path}: cannot tell the log format from its first bytes or its name; pass format=")
+    raise LogError(f"{path}: cannot tell the log format from its first bytes or its name; give it (--format, "
+                   "format=)")
 
 
 def read_attitude_log(
@@ -219,10 +221,13 @@ def read_attitude_log(
     """
     path = Path(path)
     try:
-        path.stat()
+        info = path.stat()
     except OSError as exc:  # (not there, a link to nowhere or a loop of links, a folder we may not enter)
         raise LogError(f"{path}: file not found" if isinstance(exc, FileNotFoundError)
                        else f"{path}: cannot read: {exc.strerror or exc}") from None
+    if not (stat.S_ISREG(info.st_mode) or stat.S_ISDIR(info.st_mode)):
+        # (/dev/zero with format="csv" was read until memory ran out)
+        raise LogError(f"{path}: not a regular file (a device, FIFO or socket); a log is a file or a ROS 2 bag folder")
     if format == "auto":
         fmt = detect_format(path)
     elif format in FORMATS:

@@ -82,6 +82,10 @@ def bad_inputs(tmp_path, shared_logs):
         "zero quaternion target": (["point", "--quat", "0", "0", "0", "0"], "--quat"),
         "unreachable point": (["point", "--euler", "0", "0", "80", "--seq", "ZYX"], "roll"),
         "euler without seq": (["point", "--euler", "0", "0", "10"], "--seq"),
+        "duration past one move": (["point", "--hpr", "10", "0", "0", "--duration", "1e9"],
+                                   "--duration 1e+09 s: more than the 2000000 control samples"),   # (a MemoryError)
+        "empty recording name": (["point", "--hpr", "10", "0", "0", "--record", ""], "--record: needs a file name"),
+        "a device as a log": (["replay", "/dev/zero", "--format", "csv"], "/dev/zero: not a regular file"),
         # (an angle where rounding alone picks the attitude was pointed at)
         "angle of 1e308 degrees": (["point", "--hpr", "1e308", "0", "0"], "--hpr: angles of at most 1e+06 deg"),
         "bad config key": (["--config", _write(tmp_path, "bad.toml", bad_cfg), "status"], "rate_hx"),
@@ -108,7 +112,7 @@ def bad_inputs(tmp_path, shared_logs):
 
 CASES = ["missing file", "truncated ulog", "random bytes as ulog", "csv unknown columns", "only-NaN quaternions",
          "zero quaternions in a log", "zero quaternion target", "unreachable point", "euler without seq",
-         "angle of 1e308 degrees",
+         "angle of 1e308 degrees", "duration past one move", "empty recording name", "a device as a log",
          "bad config key", "usage", "bad speed", "window past the end", "report that cannot be written",
          "report that is a folder", "record under a file", "plot that cannot be written", "report that is not a png",
          "plot without a suffix"]
@@ -247,6 +251,23 @@ def test_a_report_that_cannot_be_written_after_the_run_keeps_its_figures(tmp_pat
     assert code == 1 and _one_line_error(err) == f"gimbal: --report {full}: cannot write it (No space left on device)"
     figures = json.loads(out.splitlines()[-1])
     assert figures["exit_reason"] == "done" and figures["samples"] > 10 and "report" not in figures
+
+
+def test_output_to_a_closed_pipe_is_quiet_and_to_a_full_disk_one_line():
+    # (both were an internal error with a traceback: `gimbal ... | head -1`, `> /dev/full`)
+    gimbal = _console_script()
+    r, w = os.pipe()
+    os.close(r)
+    try:
+        done = subprocess.run([gimbal, "plan", "--hpr", "10", "0", "0"], stdout=w, stderr=subprocess.PIPE, text=True,
+                              timeout=120, cwd=ROOT)
+    finally:
+        os.close(w)
+    assert done.returncode == 141 and done.stderr == "", done.stderr
+    with open("/dev/full", "w") as full:
+        done = subprocess.run([gimbal, "--json", "plan", "--hpr", "10", "0", "0"], stdout=full, stderr=subprocess.PIPE,
+                              text=True, timeout=120, cwd=ROOT)
+    assert done.returncode == 1 and done.stderr == "gimbal: cannot write standard output (No space left on device)\n"
 
 
 def test_dry_run_replay_plans_and_moves_nothing(shared_logs, emulated, capsys, tmp_path):
