@@ -11,7 +11,7 @@ import sys
 import threading
 from contextlib import contextmanager
 
-from controller.cli.output import EXIT_OK, BadInput
+from controller.cli.output import EXIT_INTERRUPTED, EXIT_OK, BadInput
 from controller.cli.runs import command_errors, stop_signals
 from controller.session import SessionError, find_simulator
 
@@ -65,7 +65,10 @@ def cmd_sim(args, cfg, out) -> int:
                     break
     finally:
         backend.close()
-    return EXIT_OK
+    reason = "interrupted" if done.is_set() else "port_lost"     # Ctrl-C / SIGTERM, or the unplug fault
+    if out.as_json:                         # the last line says how it ended (the first said "serving")
+        out.result({"port": backend.port, "exit_reason": reason}, "")
+    return EXIT_INTERRUPTED if reason == "interrupted" else EXIT_OK
 
 
 # ---- a desk for bring-up --------------------------------------------------------------------------

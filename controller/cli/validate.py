@@ -21,6 +21,7 @@ import json
 import logging
 import math
 import os
+import signal
 import sys
 from pathlib import Path
 
@@ -180,11 +181,15 @@ def cmd_validate(args, cfg, out) -> int:
         print(case_line(result, finished, total), flush=True)
         bar.draw(finished, total)
 
+    # SIGTERM (a CI job cancelled, `kill`) ends the run as Ctrl-C does: the finished cases' outputs are
+    # written (it once killed the run, and they were lost)
+    term = signal.signal(signal.SIGTERM, signal.default_int_handler)
     try:
         bar.draw(0, len(cases))
         v = validate(cases, thresholds=thresholds, case_timeout_s=args.case_timeout, out_dir=out_dir,
                      on_result=on_result, engine=engine)
     finally:
+        signal.signal(signal.SIGTERM, term)
         bar.clear()
         engine.close()
     written, unwritten = [], []
@@ -200,6 +205,8 @@ def cmd_validate(args, cfg, out) -> int:
     if out_dir is not None:
         written.append(f"per case {out_dir}/")
     data = json_object(v)
+    if unwritten:
+        data["not_written"] = unwritten
     human = (f"{len(v.results)} cases: {v.count('pass')} passed, {v.count('fail')} failed, {v.count('error')} errors"
              f" ({v.wall_s:.1f} s on {v.engine})" + (f"; {', '.join(written)}" if written else ""))
     if v.interrupted:

@@ -2,10 +2,9 @@
 slider, the target ghost, the measured rig and the error plot, until Ctrl-C."""
 from __future__ import annotations
 
-import signal
 import sys
 
-from controller.cli.output import EXIT_INTERRUPTED, EXIT_OK, BadInput
+from controller.cli.output import EXIT_INTERRUPTED, BadInput
 from controller.cli.runs import stop_signals
 
 __all__ = ["register", "cmd_view", "add_web_option"]
@@ -51,4 +50,6 @@ def cmd_view(args, cfg, out) -> int:
                 pass
     finally:
         playback.close()
-    return EXIT_INTERRUPTED if done.signum == signal.SIGINT else EXIT_OK
+    if out.as_json:                         # the last line says how it ended (the first said "serving")
+        out.result({"url": playback.url, "recording": str(args.recording), "exit_reason": "interrupted"}, "")
+    return EXIT_INTERRUPTED

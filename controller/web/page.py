@@ -126,4 +126,8 @@ class RigPage:
         return len(self.server.get_clients())
 
     def close(self) -> None:
-        self.server.stop()
+        import contextlib
+        import sys
+
+        with contextlib.redirect_stdout(sys.stderr):      # viser's "Server stopped": after the command's last line
+            self.server.stop()

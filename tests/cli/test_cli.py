@@ -330,11 +330,35 @@ def test_sim_command_serves_the_rig_to_any_dynamixel_program(tmp_path, sdk_port)
         finally:
             port.closePort()
         proc.send_signal(signal.SIGINT)
-        assert proc.wait(timeout=20) == 0
+        assert proc.wait(timeout=20) == 130                # stopped by Ctrl-C, as serve and view are
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.wait()
+
+
+def test_sim_and_view_under_json_end_with_a_line_saying_how_they_ended(tmp_path, capsys):
+    # (their last line said "serving", and view's was viser's "(viser) Server stopped")
+    import signal
+
+    rec = tmp_path / "p.csv"
+    assert main(["--port", "sim", "--clock", "virtual", "point", "--hpr", "10", "0", "0", "--record", str(rec)]) == 0
+    gimbal = _console_script()
+    for argv in (["sim", "--physics", "ideal"], ["view", str(rec), "--web", "127.0.0.1:0"]):
+        proc = subprocess.Popen([gimbal, "--config", CAMERA, "--json", *argv], cwd=tmp_path, stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True)
+        try:
+            first = json.loads(proc.stdout.readline())
+            assert first["exit_reason"] == "serving", first
+            proc.send_signal(signal.SIGINT)
+            rest, err = proc.communicate(timeout=60)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+        assert proc.returncode == 130, (argv, err)
+        lines = rest.splitlines()
+        assert len(lines) == 1 and json.loads(lines[0])["exit_reason"] == "interrupted", (argv, rest)
 
 
 @pytest.mark.parametrize("argv", [

@@ -137,7 +137,7 @@ def test_ended_simulator_mid_replay(shared_logs, tmp_path, capsys, patient_camer
         code = main(["--config", patient_camera, "--port", port, "--json", "replay",
                      str(shared_logs / "px4" / "pyulog_sample.ulg"), "--end", "40", "--record", str(rec)])
         watcher.join(timeout=10)
-        assert proc.wait(timeout=30) == 0
+        assert proc.wait(timeout=30) == 130               # ended by SIGTERM
     finally:
         _stop(proc)
     cap = capsys.readouterr()

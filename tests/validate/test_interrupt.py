@@ -18,8 +18,10 @@ from .conftest import END_S, RIGS
 pytestmark = pytest.mark.slow
 
 
-@pytest.mark.parametrize("jobs", ["1", "2"])
-def test_ctrl_c_cancels_the_rest_and_writes_the_finished(short_logs, tmp_path, jobs):
+@pytest.mark.parametrize("jobs, signum", [("1", signal.SIGINT), ("2", signal.SIGINT), ("1", signal.SIGTERM)],
+                         ids=["jobs 1", "jobs 2", "SIGTERM"])
+def test_ctrl_c_cancels_the_rest_and_writes_the_finished(short_logs, tmp_path, jobs, signum):
+    # (SIGTERM, as a cancelled CI job sends it to the command, once killed it: no outputs at all)
     gimbal = shutil.which("gimbal", path=os.path.dirname(sys.executable))
     assert gimbal, "the `gimbal` console script is not installed (pip install -e .)"
     junit, summary = tmp_path / "v.xml", tmp_path / "v.md"
@@ -29,7 +31,10 @@ def test_ctrl_c_cancels_the_rest_and_writes_the_finished(short_logs, tmp_path, j
     try:
         first = proc.stdout.readline()
         assert first.startswith("[1/6]"), first + proc.stderr.read()
-        os.killpg(proc.pid, signal.SIGINT)
+        if signum == signal.SIGINT:
+            os.killpg(proc.pid, signum)                     # as a terminal sends it: the whole group
+        else:
+            proc.send_signal(signum)
         rest, err = proc.communicate(timeout=120)
     finally:
         if proc.poll() is None:
