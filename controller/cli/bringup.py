@@ -24,6 +24,7 @@ from controller.cli.runs import command_errors
 from controller.config import DYNAMIXEL_BAUDRATES, ConfigError, rig_from_dict
 from controller.dynamixel import BusError, BusTimeout, DynamixelBus, ModelMismatch, sdk_supports_baudrate
 from controller.session import Session
+from controller.stream import exit_reason_of
 
 __all__ = ["register", "add_scan_all_options", "cmd_scan_all", "cmd_setup", "cmd_calibrate"]
 
@@ -106,7 +107,9 @@ def _bus(cfg, args, baudrate: int):
         b = session.cfg.bus
         try:
             bus = DynamixelBus(b.port, baudrate, timeout_ms=b.timeout_ms, retries=b.retries, warn_latency=False)
-        except (BusError, ValueError) as exc:
+        except BusError as exc:
+            raise Fault(str(exc), reason=exit_reason_of(exc)) from None
+        except ValueError as exc:
             raise Fault(str(exc)) from None
         try:
             yield session, bus
@@ -122,7 +125,9 @@ def _bringup_errors():
         yield
     except BringupRefused as exc:
         raise BadInput(str(exc)) from None
-    except (BringupFault, BusError) as exc:
+    except BusError as exc:                  # its exit reason (port_lost, timeout, ...), as every command's
+        raise Fault(str(exc), reason=exit_reason_of(exc)) from None
+    except BringupFault as exc:
         raise Fault(str(exc)) from None
     except (ConfigEditError, ConfigError) as exc:
         raise BadInput(str(exc)) from None

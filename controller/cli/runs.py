@@ -59,7 +59,9 @@ def as_command_error(exc: BaseException, bus_prefix: str) -> Exception | None:
         return BadInput(str(exc))
     if isinstance(exc, EnableError) and exc.bus_error is not None:
         return Fault(str(exc), reason=exit_reason_of(exc.bus_error))
-    if isinstance(exc, (ServoMissing, RigError)):
+    if isinstance(exc, ServoMissing):                 # it did not answer: the exit reason a silent servo has
+        return Fault(str(exc), reason="timeout")
+    if isinstance(exc, RigError):
         return Fault(str(exc))
     if isinstance(exc, BusError):
         return bus_fault(exc, bus_prefix)

@@ -3,6 +3,8 @@ protocols: each found where it is, shared ids flagged, 4.5 Mbit/s reported as ou
 reach, bad options refused."""
 from __future__ import annotations
 
+import json
+
 import pytest
 
 from controller.bringup import parse_bauds, parse_ids
@@ -62,6 +64,12 @@ def test_plain_scan_still_asks_the_configs_baud_rate_only(rig_copy, mixed_desk, 
 def test_bad_scan_options_are_one_line_and_exit_2(gimbal, argv, message):
     run = gimbal("--port", "/dev/null", *argv)
     assert run.code == 2 and message in run.err and len(run.err.strip().splitlines()) == 1
+
+
+def test_a_port_that_cannot_be_opened_has_its_exit_reason_under_json(gimbal):
+    # (the bring-up commands said "fault" where every other command says port_unavailable)
+    run = gimbal("--port", "/dev/ttyUSB_not_there", "--json", "scan", "--all", "--protocol", "2", "--bauds", "57600")
+    assert run.code == 1 and json.loads(run.out.splitlines()[-1])["exit_reason"] == "port_unavailable", run.out
 
 
 def test_parse_bauds_and_ids():

@@ -418,6 +418,8 @@ def test_library_errors_map_to_the_commands_two_failures():
         mapped = as_command_error(exc, "/dev/ttyUSB0")
         assert isinstance(mapped, kind) and needle in str(mapped), (exc, mapped)
     assert as_command_error(KeyError("x"), "port") is None   # not ours: a bug, not a user error
+    # a servo that does not answer is a timeout under --json, as a silent servo mid-run is (not "fault")
+    assert as_command_error(cases[3][0], "/dev/ttyUSB0").reason == "timeout"
 
 
 def test_joint_resting_against_its_stop_starts_from_the_limit(emulated, capsys):
