@@ -138,14 +138,15 @@ def replay(cfg, window, *, clock: str = "wall", dry_run: bool = False, record=No
 
         res = play(session, segments, record=record, render=render, progress=progress, figures=figures_of,
                    watch=watch)
-    finally:
-        problems: list[str] = []
-        with finishing():
-            videos = close_session(session, render, problems)
-    figures = figures_of(res)
-    if report:
-        from controller.plots import write_report
-        with finishing():
+    except BaseException:
+        session.close()
+        raise
+    problems: list[str] = []
+    with finishing():                        # the run is over: its outputs are written whatever comes
+        videos = close_session(session, render, problems)
+        figures = figures_of(res)
+        if report:
+            from controller.plots import write_report
             if write_output("--report", report, lambda: write_report(report, cfg, res,
                                                                      title=f"replay of {window.log.path}"), problems):
                 figures["report"] = str(report)

@@ -165,11 +165,13 @@ def play(session: Session, segments, *, record=None, render=None, progress=None,
         raise
     try:
         res = streamer.run()
-        if recorder is not None and figures is not None:
-            recorder.add_figures(figures(res))
+        with finishing():                    # the run is over: its recording is finished whatever comes
+            if recorder is not None and figures is not None:
+                recorder.add_figures(figures(res))
     finally:
         if recorder is not None:
-            recorder.close()
+            with finishing():
+                recorder.close()
     return res
 
 

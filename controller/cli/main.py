@@ -121,7 +121,7 @@ def main(argv: list[str] | None = None) -> int:
         out.failure(reason, str(exc), fault=True)
         return EXIT_FAULT
     except KeyboardInterrupt:
-        out.failure("interrupted", "interrupted before any motion")
+        out.failure("interrupted", "interrupted (Ctrl-C or SIGTERM)")
         return EXIT_INTERRUPTED
     except BrokenPipeError:                 # what read our output closed it: stop quietly, as a pipeline does
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())   # (nor a traceback at exit's flush)

@@ -92,6 +92,11 @@ def cmd_point(args, cfg, out) -> int:
     res, traj, videos, problems = _play_move(args, cfg, "point",
                                              lambda c, start: _timed(_plan_move(c, start, q)[0], args.duration),
                                              settle_s=POINT_SETTLE_S)
+    with finishing():                       # the run is over: its figures and report are written whatever comes
+        return _finish_point(args, cfg, out, q, res, traj, videos, problems)
+
+
+def _finish_point(args, cfg, out, q, res, traj, videos, problems) -> int:
     extra = {}
     if res.ticks:
         final = float(np.degrees(angle_between(q, res.meas_q[-1])))
@@ -167,8 +172,9 @@ def cmd_home(args, cfg, out) -> int:
     home = np.clip(np.zeros(3), cfg.limits.low, cfg.limits.high)
     res, traj, videos, problems = _play_move(args, cfg, "home",
                                              lambda c, start: Planner.from_config(c).joint_move(start, home))
-    extra = {"video": (str(videos[0]), f"video: {videos[0]}")} if videos else None
-    return finish_run(cfg, args, res, ("home",), [traj], 0, None, out, "home", extra, problems)
+    with finishing():                       # the run is over: its figures and report are written whatever comes
+        extra = {"video": (str(videos[0]), f"video: {videos[0]}")} if videos else None
+        return finish_run(cfg, args, res, ("home",), [traj], 0, None, out, "home", extra, problems)
 
 
 def _play_move(args, cfg, name: str, plan, settle_s: float = 0.05):

@@ -56,7 +56,7 @@ def angles(value, name: str, degrees: bool) -> np.ndarray:
     a = numbers(value, (3,), name)
     top = MAX_ANGLE_DEG if degrees else np.radians(MAX_ANGLE_DEG)
     if np.abs(a).max() > top:
-        raise ValueError(f"{name}: angles of at most {top:g} {'deg' if degrees else 'rad'} "
+        raise ValueError(f"{name}: angles of at most {top:.10g} {'deg' if degrees else 'rad'} "
                          f"({MAX_ANGLE_DEG / 360:.0f} turns), got {np.array2string(a, precision=6)}")
     return a
 

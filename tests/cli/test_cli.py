@@ -87,7 +87,7 @@ def bad_inputs(tmp_path, shared_logs):
         "empty recording name": (["point", "--hpr", "10", "0", "0", "--record", ""], "--record: needs a file name"),
         "a device as a log": (["replay", "/dev/zero", "--format", "csv"], "/dev/zero: not a regular file"),
         # (an angle where rounding alone picks the attitude was pointed at)
-        "angle of 1e308 degrees": (["point", "--hpr", "1e308", "0", "0"], "--hpr: angles of at most 1e+06 deg"),
+        "angle of 1e308 degrees": (["point", "--hpr", "1e308", "0", "0"], "--hpr: angles of at most 1000000 deg"),
         "bad config key": (["--config", _write(tmp_path, "bad.toml", bad_cfg), "status"], "rate_hx"),
         "usage": (["point", "--quat", "1", "0"], "--quat"),
         "bad speed": (["replay", str(shared_logs / "px4" / "pyulog_sample.ulg"), "--speed", "0"], "--speed"),
@@ -268,6 +268,24 @@ def test_output_to_a_closed_pipe_is_quiet_and_to_a_full_disk_one_line():
         done = subprocess.run([gimbal, "--json", "plan", "--hpr", "10", "0", "0"], stdout=full, stderr=subprocess.PIPE,
                               text=True, timeout=120, cwd=ROOT)
     assert done.returncode == 1 and done.stderr == "gimbal: cannot write standard output (No space left on device)\n"
+
+
+def test_sigterm_while_planning_ends_the_command_in_one_line(shared_logs, capsys):
+    # (SIGTERM before a run once killed the command outright: exit 143, no JSON line)
+    import signal
+    import threading
+
+    log = str(shared_logs / "csv" / "broad_01_slow_rotation.csv")
+    before = signal.getsignal(signal.SIGTERM)
+    timer = threading.Timer(0.5, os.kill, (os.getpid(), signal.SIGTERM))
+    timer.start()
+    try:   # a slow-motion plan of a 200 s log: many seconds of planning
+        code, out, err = _run(capsys, ["--json", "plan", "--log", log, "--speed", "0.1"])
+    finally:
+        timer.cancel()
+    assert code == 130 and _one_line_error(err) == "gimbal: interrupted (Ctrl-C or SIGTERM)"
+    assert json.loads(out.splitlines()[-1])["exit_reason"] == "interrupted"
+    assert signal.getsignal(signal.SIGTERM) is before           # put back
 
 
 def test_dry_run_replay_plans_and_moves_nothing(shared_logs, emulated, capsys, tmp_path):

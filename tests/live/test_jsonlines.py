@@ -129,7 +129,7 @@ BAD_LINES = [
     (b'{"cmd": "point", "quat": [1, 0, 0]}\n', "quat"),
     (b'{"cmd": "point", "hpr": ["a", 0, 0]}\n', "numbers"),
     (b'{"cmd": "point", "euler": [1, 2, 3]}\n', "seq"),
-    (b'{"cmd": "point", "hpr": [1e308, 0, 0], "degrees": true}\n', "hpr: angles of at most 1e+06 deg"),
+    (b'{"cmd": "point", "hpr": [1e308, 0, 0], "degrees": true}\n', "hpr: angles of at most 1000000 deg"),
     (b'{"cmd": "point", "euler": [0, 1e20, 0], "seq": "ZYX"}\n', "euler: angles of at most"),
     (b'{"cmd": "point", "hpr": [1, 2, 3], "look_at": [1, 0, 0]}\n', "exactly one"),
     (b'{"cmd": "point", "hpr": [1, 2, 3], "degrees": "yes"}\n', "degrees"),
