@@ -142,12 +142,15 @@ def play(session: Session, segments, *, record=None, render=None, progress=None,
     `record` (a .csv or .mcap path: controller.recording) and, on the simulated rig, a video to
     `render`, holding the last goal `settle_s` [s]. `figures(result)` -> dict: the run's figures,
     written at the end of recordings that hold them (MCAP). Raises GoalOutsideLimits (nothing
-    sent) when a planned goal is outside the limits, OSError when the recording cannot be created,
+    sent) when a planned goal is outside the limits, SessionError when the recording cannot be created,
     EnableError when configuring the servos fails; a fault during the run ends it safely and is
     in the StreamResult. `watch`: objects that also take every tick (a recorder's write(**tick)),
     e.g. a page showing the run (controller.web.live.TickWatcher)."""
     rig = session.rig
-    recorder = open_recorder(record, session.cfg) if record else None
+    try:
+        recorder = open_recorder(record, session.cfg) if record else None
+    except OSError as exc:      # (it said only "[Errno 28] No space left on device")
+        raise SessionError(f"--record {record}: cannot write it ({exc.strerror or exc})") from None
     watch = tuple(watch)
     try:
         hook = session.backend.render(render) if render else None
@@ -237,8 +240,9 @@ def write_output(option: str, path, write, problems: list) -> bool:
     try:
         write()
         return True
-    except OSError as exc:
-        problems.append(f"{option} {path}: cannot write it ({exc.strerror or exc})")
+    except OSError as exc:      # (a video encoder's error carries its whole command line: its first words)
+        why = (exc.strerror or str(exc)).split(" FFMPEG COMMAND")[0]
+        problems.append(f"{option} {path}: cannot write it ({why})")
         return False
 
 

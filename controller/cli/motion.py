@@ -158,6 +158,8 @@ def cmd_plan(args, cfg, out) -> int:
         if write_output("--plot", args.plot, lambda: write_plan_report(args.plot, cfg, traj, report, title="plan"),
                         problems):
             figures["plot"] = str(args.plot)
+    if problems:
+        figures["not_written"] = list(problems)
     figures["notes"] = list(report.notes)
     human = human_summary(figures) + "".join(f"\n  {k}: {figures[k]}" for k in ("trajectory_csv", "plot") if k in figures)
     if args.log is not None:

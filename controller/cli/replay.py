@@ -61,6 +61,8 @@ def cmd_replay(args, cfg, out) -> int:
         s["web"] = page.url
     if best is not None:  # the speed auto played at came from the log at its own pace
         s["max_exact_speed"] = min(1.0, best)
+    if outcome.problems:
+        s["not_written"] = list(outcome.problems)
     line = f"played at {s['speed']:.3f} x real time; max exact speed {s.get('max_exact_speed', 0):.3f}"
     print_run(s, out, {"speed": (s["speed"], line)})
     code = 0 if outcome.result is None else end_of_run(outcome.result, out)

@@ -122,6 +122,8 @@ def finish_run(cfg, args, res, phases, trajs, dropped, plan_report, out: Output,
                 figures["report"] = str(args.report)
     if getattr(args, "record", None):
         figures["recording"] = str(args.record)
+    if problems:
+        figures["not_written"] = list(problems)
     print_run(figures, out, extra)
     return outputs_lost(problems, out, end_of_run(res, out))
 

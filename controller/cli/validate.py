@@ -26,7 +26,7 @@ import sys
 from pathlib import Path
 
 from controller.cli.inputs import ALLOW_TRUNCATED_HELP, resolve_config
-from controller.cli.output import BadInput
+from controller.cli.output import EXIT_PIPE, BadInput
 from controller.logs import FORMATS
 from controller.session import SessionError, check_writable
 from controller.validate import (AUTO_SPEED, DEFAULT_CASE_TIMEOUT_S, LOCAL, LogOptions, Thresholds, ValidateError,
@@ -176,9 +176,16 @@ def cmd_validate(args, cfg, out) -> int:
     if dashboard and not args.json:
         print(f"Dask dashboard: {dashboard}", file=sys.stderr, flush=True)
 
+    piped = []                              # set when what reads stdout closed it: the run goes on, its files written
+
     def on_result(result, finished, total):
         bar.clear()
-        print(case_line(result, finished, total), flush=True)
+        if not piped:
+            try:
+                print(case_line(result, finished, total), flush=True)
+            except BrokenPipeError:         # (it once ended the run at its first case, losing --junit and --summary)
+                piped.append(True)
+                os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         bar.draw(finished, total)
 
     # SIGTERM (a CI job cancelled, `kill`) ends the run as Ctrl-C does: the finished cases' outputs are
@@ -218,4 +225,6 @@ def cmd_validate(args, cfg, out) -> int:
         print(human, flush=True)
     for line in unwritten:
         out.error(line)
+    if piped:
+        return EXIT_PIPE
     return v.exit_status if not unwritten else max(v.exit_status, 1)

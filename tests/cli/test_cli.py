@@ -251,9 +251,18 @@ def test_a_report_that_cannot_be_written_after_the_run_keeps_its_figures(tmp_pat
     assert code == 1 and _one_line_error(err) == f"gimbal: --report {full}: cannot write it (No space left on device)"
     figures = json.loads(out.splitlines()[-1])
     assert figures["exit_reason"] == "done" and figures["samples"] > 10 and "report" not in figures
+    assert figures["not_written"] == [f"--report {full}: cannot write it (No space left on device)"]
+    # a recording that fails at its first write is refused naming --record, before any goal
+    # (it said only "[Errno 28] No space left on device")
+    rec = tmp_path / "full.csv"
+    rec.symlink_to("/dev/full")
+    goals = [s.get("Goal Position") for s in emulated.servos]
+    code, out, err = _run(capsys, ["--port", emulated.port, "point", "--hpr", "40", "0", "0", "--record", str(rec)])
+    assert code == 2 and _one_line_error(err) == f"gimbal: --record {rec}: cannot write it (No space left on device)"
+    assert [s.get("Goal Position") for s in emulated.servos] == goals          # no goal sent
 
 
-def test_output_to_a_closed_pipe_is_quiet_and_to_a_full_disk_one_line():
+def test_output_to_a_closed_pipe_is_quiet_and_to_a_full_disk_one_line(tmp_path, shared_logs):
     # (both were an internal error with a traceback: `gimbal ... | head -1`, `> /dev/full`)
     gimbal = _console_script()
     r, w = os.pipe()
@@ -264,6 +273,18 @@ def test_output_to_a_closed_pipe_is_quiet_and_to_a_full_disk_one_line():
     finally:
         os.close(w)
     assert done.returncode == 141 and done.stderr == "", done.stderr
+    # validate to a closed pipe runs on and writes its files (it stopped at its first case line)
+    r, w = os.pipe()
+    os.close(r)
+    junit, summary = tmp_path / "v.xml", tmp_path / "v.md"
+    try:
+        done = subprocess.run([gimbal, "validate", "--dry-run", "--jobs", "1", "--end", "0.5", "--junit", str(junit),
+                               "--summary", str(summary), str(shared_logs / "px4")],
+                              stdout=w, stderr=subprocess.PIPE, text=True, timeout=300, cwd=ROOT)
+    finally:
+        os.close(w)
+    assert done.returncode == 141 and done.stderr == "", done.stderr
+    assert junit.read_text().count("<testcase") == 2 and summary.exists()
     with open("/dev/full", "w") as full:
         done = subprocess.run([gimbal, "--json", "plan", "--hpr", "10", "0", "0"], stdout=full, stderr=subprocess.PIPE,
                               text=True, timeout=120, cwd=ROOT)
