@@ -2,7 +2,9 @@
 so that a Ctrl-C while its modules load is one line and exit 130, never a traceback; SIGTERM is
 Ctrl-C throughout (before a run it ends the command in one line, during one the run stops safely;
 it once killed the command outright while it loaded or planned)."""
+import atexit
 import json
+import os
 import signal
 import sys
 import threading
@@ -14,19 +16,46 @@ __all__ = ["main"]
 
 def main(argv: list[str] | None = None) -> int:
     """Run the `gimbal` command with ``argv`` (default sys.argv[1:]); returns the exit status
-    (controller.cli.main.main, after loading it)."""
+    (controller.cli.main.main, after loading it). As the console script (no ``argv``, main
+    thread), a Ctrl-C or SIGTERM that comes once the command has ended ends the process at once
+    with that status, and in Python's last steps of shutdown is ignored (either once killed it
+    with the signal: its status was lost)."""
     main_thread = threading.current_thread() is threading.main_thread()
     term = signal.signal(signal.SIGTERM, signal.default_int_handler) if main_thread else None
+    status = EXIT_INTERRUPTED
     try:
-        try:
-            from controller.cli.main import main as run
-        except KeyboardInterrupt:
-            line = "interrupted while starting; nothing was sent to any servo"
-            sys.stderr.write(f"{PROG}: {line}\n")
-            if wants_json(sys.argv[1:] if argv is None else argv):
-                print(json.dumps({"exit_reason": "interrupted", "error": line}), flush=True)
-            return EXIT_INTERRUPTED
-        return run(argv)
+        status = _run(argv)
+        return status
     finally:
-        if term is not None:
+        if main_thread and argv is None:
+            def exit_now(signum, frame):
+                for stream in (sys.stdout, sys.stderr):
+                    try:
+                        stream.flush()
+                    except (OSError, ValueError):
+                        pass
+                os._exit(status)
+            for signum in (signal.SIGINT, signal.SIGTERM):
+                signal.signal(signum, exit_now)
+            # Python's own shutdown, after the exit functions, sets a signal with a handler of ours
+            # back to the default (killed by it): from the exit functions on, they are ignored
+            atexit.register(_ignore_signals)
+        elif term is not None:
             signal.signal(signal.SIGTERM, term)
+
+
+def _ignore_signals() -> None:
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, signal.SIG_IGN)
+
+
+def _run(argv) -> int:
+    try:
+        from controller.cli.main import main as run
+    except KeyboardInterrupt:
+        line = "interrupted while starting; nothing was sent to any servo"
+        sys.stderr.write(f"{PROG}: {line}\n")
+        if wants_json(sys.argv[1:] if argv is None else argv):
+            print(json.dumps({"exit_reason": "interrupted", "error": line}), flush=True)
+        return EXIT_INTERRUPTED
+    return run(argv)

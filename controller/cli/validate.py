@@ -28,7 +28,7 @@ from pathlib import Path
 from controller.cli.inputs import ALLOW_TRUNCATED_HELP, resolve_config
 from controller.cli.output import EXIT_PIPE, BadInput
 from controller.logs import FORMATS
-from controller.session import SessionError, check_writable
+from controller.session import SessionError, check_writable, finishing
 from controller.validate import (AUTO_SPEED, DEFAULT_CASE_TIMEOUT_S, LOCAL, LogOptions, Thresholds, ValidateError,
                                  case_line, json_object, junit_xml, local_jobs, make_cases, markdown_summary, open_engine,
                                  validate)
@@ -191,14 +191,28 @@ def cmd_validate(args, cfg, out) -> int:
     # SIGTERM (a CI job cancelled, `kill`) ends the run as Ctrl-C does: the finished cases' outputs are
     # written (it once killed the run, and they were lost)
     term = signal.signal(signal.SIGTERM, signal.default_int_handler)
+    def close():
+        signal.signal(signal.SIGTERM, term)
+        bar.clear()
+        engine.close()
+
+    # another Ctrl-C or SIGTERM while the workers close and the outputs are written is held off
+    # (one inside Dask's close once ended the command there, the finished cases' outputs lost)
     try:
         bar.draw(0, len(cases))
         v = validate(cases, thresholds=thresholds, case_timeout_s=args.case_timeout, out_dir=out_dir,
                      on_result=on_result, engine=engine)
-    finally:
-        signal.signal(signal.SIGTERM, term)
-        bar.clear()
-        engine.close()
+    except BaseException:
+        with finishing():
+            close()
+        raise
+    with finishing():
+        close()
+        return _report(v, args, out, junit, summary, out_dir, piped)
+
+
+def _report(v, args, out, junit, summary, out_dir, piped) -> int:
+    """Write --junit and --summary, print the outcome; the exit status."""
     written, unwritten = [], []
     files = (("--junit", "JUnit", junit, lambda: junit_xml(v)),
              ("--summary", "summary", summary, lambda: markdown_summary(v, summary)))

@@ -105,11 +105,12 @@ def validate(cases, jobs: int | None = None, scheduler=None, *, thresholds: Thre
     engine = open_engine(jobs, scheduler) if own else engine
     finished: dict[str, CaseResult] = {}
     interrupted = False
-    try:
-        name, workers = engine.name, engine.workers
-        runs = engine.run(cases, timeout_s=case_timeout_s, artifacts=out_dir is not None)
+    # (the engine is closed with Ctrl-C held off too: a second one must not end the batch there)
+    with _ctrl_c_while_waiting(getattr(engine, "polls_for_stop", False)) as (waiting, stop):
         try:
-            with _ctrl_c_while_waiting() as waiting:
+            name, workers = engine.name, engine.workers
+            runs = engine.run(cases, timeout_s=case_timeout_s, artifacts=out_dir is not None, stop=stop)
+            try:
                 while True:
                     with waiting():
                         run = next(runs, None)
@@ -121,30 +122,33 @@ def validate(cases, jobs: int | None = None, scheduler=None, *, thresholds: Thre
                     finished[run.case.id] = result
                     if on_result is not None:
                         on_result(result, len(finished), len(cases))
-        except KeyboardInterrupt:
-            interrupted = True
+            except KeyboardInterrupt:
+                interrupted = True
+            finally:
+                runs.close()                 # cancels what is left
         finally:
-            runs.close()                 # cancels what is left
-    finally:
-        if own:
-            engine.close()
+            if own:
+                engine.close()
     return Validation([finished[c.id] for c in cases if c.id in finished],
                       [c for c in cases if c.id not in finished], interrupted, thresholds, name, workers,
                       time.monotonic() - t0)
 
 
 @contextmanager
-def _ctrl_c_while_waiting():
-    """Ctrl-C (SIGINT) interrupts only inside ``with waiting():`` (a case running here, or the
-    wait for the next result); one that comes while a finished case is being judged, written and
+def _ctrl_c_while_waiting(polled: bool = False):
+    """(waiting, stop): Ctrl-C (SIGINT, and SIGTERM where the caller made it act as Ctrl-C:
+    signal.default_int_handler) interrupts only inside ``with waiting():`` (a case running here, or
+    the wait for the next result); one that comes while a finished case is being judged, written and
     told is held until the next wait, so every case in the results has been told and none told is
-    left out. Off the main thread (no signal handler there) nothing changes."""
+    left out. `polled`: it never raises KeyboardInterrupt from the handler; the engine's wait asks
+    `stop()` (true once one came) and raises it itself. Off the main thread (no signal handler
+    there) nothing changes."""
     state = {"waiting": False, "held": False}
 
-    def on_sigint(signum, frame):
-        if state["waiting"]:
-            raise KeyboardInterrupt
+    def on_signal(signum, frame):
         state["held"] = True
+        if state["waiting"] and not polled:
+            raise KeyboardInterrupt
 
     @contextmanager
     def waiting():
@@ -157,12 +161,15 @@ def _ctrl_c_while_waiting():
             state["waiting"] = False
 
     main = threading.current_thread() is threading.main_thread()
-    previous = signal.signal(signal.SIGINT, on_sigint) if main else None
+    signums = [signal.SIGINT]
+    if main and signal.getsignal(signal.SIGTERM) is signal.default_int_handler:
+        signums.append(signal.SIGTERM)
+    previous = {n: signal.signal(n, on_signal) for n in signums} if main else {}
     try:
-        yield waiting
+        yield waiting, (lambda: state["held"])
     finally:
-        if main:
-            signal.signal(signal.SIGINT, previous)
+        for n, handler in previous.items():
+            signal.signal(n, handler)
 
 
 def _judged(run: CaseRun, thresholds: Thresholds) -> CaseResult:

@@ -20,6 +20,7 @@ import importlib.util
 import os
 import signal
 import threading
+import time
 import uuid
 import warnings
 
@@ -35,6 +36,8 @@ LOCAL = "local"
 # local worker processes per CPU at most (a case is one CPU-bound Python loop): more only thrash
 # the machine; a corpus that needs more workers runs on a Dask cluster (--scheduler ADDR)
 WORKERS_PER_CPU = 8
+# [s] how often a Dask run's wait checks for Ctrl-C
+POLL_S = 0.05
 
 
 class InProcess:
@@ -44,8 +47,13 @@ class InProcess:
     name = "this process"
     workers = 1
 
-    def run(self, cases, *, timeout_s=None, artifacts=False):
+    # Ctrl-C may raise KeyboardInterrupt inside a case here (the stream stops the rig safely on it)
+    polls_for_stop = False
+
+    def run(self, cases, *, timeout_s=None, artifacts=False, stop=None):
         for case in cases:
+            if stop is not None and stop():
+                raise KeyboardInterrupt
             yield run_case(case, timeout_s=timeout_s, artifacts=artifacts)
 
     def memory_per_worker(self) -> dict:
@@ -84,9 +92,16 @@ class DaskEngine:
     def workers(self) -> int:
         return len(self.client.scheduler_info(n_workers=-1)["workers"])
 
-    def run(self, cases, *, timeout_s=None, artifacts=False):
-        """Yield a CaseRun per case as each finishes (any order). On Ctrl-C (KeyboardInterrupt
-        while waiting) or when the caller stops early, the cases not yet finished are cancelled."""
+    # Ctrl-C must not raise inside Dask's code in this process: a KeyboardInterrupt there (a lock of
+    # as_completed held, its garbage-collection callback) once printed a traceback and can leave its
+    # event loop blocked, so that cancelling hung. The wait polls `stop` instead.
+    polls_for_stop = True
+
+    def run(self, cases, *, timeout_s=None, artifacts=False, stop=None):
+        """Yield a CaseRun per case as each finishes (any order). When `stop()` turns true (Ctrl-C,
+        checked every POLL_S while waiting: KeyboardInterrupt is raised here, not inside Dask), on
+        a KeyboardInterrupt while waiting or when the caller stops early, the cases not yet finished
+        are cancelled."""
         from distributed import as_completed
 
         cases = list(cases)
@@ -100,7 +115,16 @@ class DaskEngine:
         self.running = {k: c for k, (_, c) in by_key.items()}
         tries = self._tries()
         try:
-            for future in as_completed(futures):
+            pending = as_completed(futures)
+            while True:
+                if stop is not None and stop():
+                    raise KeyboardInterrupt
+                if not pending.has_ready():
+                    if pending.is_empty():
+                        break
+                    time.sleep(POLL_S)
+                    continue
+                future = next(pending)
                 _, case = by_key.pop(future.key)
                 outcome = self._outcome(future, case, tries)
                 self.running.pop(future.key, None)
@@ -141,15 +165,27 @@ class DaskEngine:
         return self.client.run(rss)
 
     def close(self) -> None:
-        if self.cluster is not None and self._cut_short:
-            for pid in self._pids:
-                with contextlib.suppress(OSError):
-                    os.kill(pid, signal.SIGKILL)
-        with contextlib.suppress(Exception):
-            self.client.close()
-        if self.cluster is not None:
+        # Ctrl-C and SIGTERM are ignored while closing (main thread), and so by any process started
+        # meanwhile: a worker process a nanny started as the cluster closed once took a Ctrl-C
+        # while Python loaded and printed a fatal error with its traceback
+        main = threading.current_thread() is threading.main_thread()
+        old = {n: signal.signal(n, signal.SIG_IGN) for n in (signal.SIGINT, signal.SIGTERM)} if main else {}
+        try:
+            if self.cluster is not None and self._cut_short:
+                for nanny in getattr(self.cluster, "workers", {}).values():
+                    with contextlib.suppress(Exception):
+                        nanny.close_gracefully()    # not to start another worker when this one dies
+                for pid in self._pids:
+                    with contextlib.suppress(OSError):
+                        os.kill(pid, signal.SIGKILL)
             with contextlib.suppress(Exception):
-                self.cluster.close()
+                self.client.close()
+            if self.cluster is not None:
+                with contextlib.suppress(Exception):
+                    self.cluster.close()
+        finally:
+            for n, handler in old.items():
+                signal.signal(n, handler)
 
     def __enter__(self):
         return self
