@@ -39,7 +39,7 @@ import numpy as np
 from controller.dynamixel import BusError, BusTimeout, PortError, PortUnavailable, ServoError
 from controller.rotation import angle_between, quat_apply, slerp
 
-__all__ = ["Streamer", "Segment", "StreamResult", "MonotonicClock", "LogTarget", "LATE_FRACTION",
+__all__ = ["Streamer", "Segment", "StreamResult", "MonotonicClock", "LogTarget", "LATE_FRACTION", "restore_signal_handlers",
            "EXIT_REASONS", "exit_reason_of", "STOP_MAX_BUS_FAILURES"]
 
 LATE_FRACTION = 0.25          # a tick starting this fraction of a period after its slot is late
@@ -211,22 +211,37 @@ class _Interrupt:
 
     def __init__(self, event: threading.Event):
         self.event = event
+        self.signalled = False
         self._old = {}
+
+    def _on_signal(self, signum, frame):
+        self.signalled = True
+        self.event.set()
 
     def __enter__(self):
         if threading.current_thread() is threading.main_thread():
             for s in self.SIGNALS:
                 try:
-                    self._old[s] = signal.signal(s, lambda signum, frame: self.event.set())
+                    self._old[s] = signal.signal(s, self._on_signal)
                 except ValueError:
                     pass
         return self
 
     def __exit__(self, *exc):
-        for s, old in self._old.items():
-            signal.signal(s, old)
+        restore_signal_handlers(self._old, stopped=self.signalled)
         self._old = {}
         return False
+
+
+def restore_signal_handlers(old: dict, stopped: bool) -> None:
+    """Put back the signal handlers `old` {signum: handler}. Where a signal stopped the run
+    (`stopped`), each that has a ``hold()`` (the `gimbal` command's,
+    controller.cli.entry) is told a stop is under way, so that it ignores the next ones while the
+    run's figures and outputs are written."""
+    for signum, handler in old.items():
+        signal.signal(signum, handler)
+        if stopped and callable(getattr(handler, "hold", None)):
+            handler.hold()
 
 
 class Streamer:

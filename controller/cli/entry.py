@@ -1,7 +1,8 @@
 """The `gimbal` console script's first step: load the command (controller.cli.main) and run it,
 so that a Ctrl-C while its modules load is one line and exit 130, never a traceback; SIGTERM is
 Ctrl-C throughout (before a run it ends the command in one line, during one the run stops safely;
-it once killed the command outright while it loaded or planned)."""
+it once killed the command outright while it loaded or planned); after the first, the next ones
+are ignored until the command has written what it must (OneInterrupt)."""
 import atexit
 import json
 import os
@@ -11,7 +12,7 @@ import threading
 
 from controller.cli.output import EXIT_INTERRUPTED, PROG, wants_json
 
-__all__ = ["main"]
+__all__ = ["main", "OneInterrupt"]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -21,7 +22,10 @@ def main(argv: list[str] | None = None) -> int:
     with that status, and in Python's last steps of shutdown is ignored (either once killed it
     with the signal: its status was lost)."""
     main_thread = threading.current_thread() is threading.main_thread()
-    term = signal.signal(signal.SIGTERM, signal.default_int_handler) if main_thread else None
+    old = {}
+    if main_thread:
+        latch = OneInterrupt()
+        old = {signum: signal.signal(signum, latch) for signum in (signal.SIGINT, signal.SIGTERM)}
     status = EXIT_INTERRUPTED
     try:
         status = _run(argv)
@@ -40,8 +44,29 @@ def main(argv: list[str] | None = None) -> int:
             # Python's own shutdown, after the exit functions, sets a signal with a handler of ours
             # back to the default (killed by it): from the exit functions on, they are ignored
             atexit.register(_ignore_signals)
-        elif term is not None:
-            signal.signal(signal.SIGTERM, term)
+        else:
+            for signum, handler in old.items():
+                signal.signal(signum, handler)
+
+
+class OneInterrupt:
+    """The command's SIGINT and SIGTERM handler: the first raises KeyboardInterrupt (the command
+    stops as on Ctrl-C: before a run in one line, during one the run stops safely); the ones after
+    it, and after a run that a signal stopped (``hold()``, controller.stream.restore_signal_handlers),
+    are ignored, so that the stop, the figures and the outputs are not cut short (a second Ctrl-C
+    once ended a stopped replay in 'interrupted', its report and figures lost)."""
+
+    def __init__(self):
+        self.held = False
+
+    def __call__(self, signum, frame):
+        if self.held:
+            return
+        self.held = True
+        raise KeyboardInterrupt
+
+    def hold(self) -> None:
+        self.held = True
 
 
 def _ignore_signals() -> None:

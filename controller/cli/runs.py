@@ -14,7 +14,7 @@ from controller.logs import LogError
 from controller.replay import PlanError
 from controller.rig import GoalOutsideLimits, RigError, ServoMissing
 from controller.session import EnableError, Session, SessionError, finishing, play, read_start, write_output
-from controller.stream import exit_reason_of
+from controller.stream import exit_reason_of, restore_signal_handlers
 
 __all__ = ["stop_signals", "command_errors", "as_command_error", "bus_fault", "open_rig", "start_of", "play_segments", "run_figures",
            "finish_run", "print_run", "end_of_run", "outputs_lost"]
@@ -37,8 +37,7 @@ def stop_signals():
     try:
         yield stop
     finally:
-        for s, handler in old.items():
-            signal.signal(s, handler)
+        restore_signal_handlers(old, stopped=stop.signum is not None)
 
 
 def bus_fault(exc: BusError, prefix: str) -> Fault:
