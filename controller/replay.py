@@ -14,7 +14,7 @@ import numpy as np
 
 from controller.figures import summary as run_summary
 from controller.kinematics import UnreachableError
-from controller.planner import JointTrajectory, Planner, PlanReport
+from controller.planner import MAX_FOLLOW_SPEED, JointTrajectory, Planner, PlanReport
 from controller.session import Session, check_output_paths, close_session, finishing, play, read_start, write_output
 from controller.stream import ReplayTimeline, Segment, StreamResult
 
@@ -53,8 +53,9 @@ def plan_log(cfg, window, note=None, start_theta=None) -> tuple[JointTrajectory,
     if note is not None:
         note(f"planning {len(window.t)} samples ({window.t[-1]:.1f} s) ...")
     try:
+        # (a log slowed past MAX_FOLLOW_SPEED is refused by the size of its grid, in words of the log)
         return Planner.from_config(cfg).follow(window.t, window.q, start_theta=start_theta,
-                                               max_speed=1.0 / getattr(window, "speed", 1.0))
+                                               max_speed=min(1.0 / getattr(window, "speed", 1.0), MAX_FOLLOW_SPEED))
     except UnreachableError as exc:
         raise PlanError(f"{window.log.path}: unreachable attitude on {cfg.name}: {exc}") from None
     except ValueError as exc:
@@ -109,7 +110,8 @@ def replay(cfg, window, *, clock: str = "wall", dry_run: bool = False, record=No
     (an output that cannot be written), ModelMismatch; and for a fault before the first goal:
     ServoMissing, BusError, RigError. A fault during the run ends it safely: see
     `ReplayOutcome.exit_reason` and `summary["fault"]`."""
-    check_output_paths(cfg, record=record, report=report, render=None if dry_run else render)
+    check_output_paths(cfg, record=record, report=report, render=None if dry_run else render,
+                       inputs=[("the log", getattr(window.log, "path", None))])
     traj, plan = plan_log(cfg, window, note) if planned is None else planned
     speed = getattr(window, "speed", 1.0)
     if dry_run:

@@ -26,6 +26,7 @@ from controller.rig import Rig, RigError
 from controller.stream import StreamResult, Streamer
 
 __all__ = ["Session", "SessionError", "EnableError", "find_simulator", "read_start", "play", "check_output_paths",
+           "check_distinct", "config_inputs",
            "check_writable", "check_png", "write_output", "close_session", "finishing", "MEASURED_LIMIT_TOLERANCE_RAD", "SIM_TIMEOUT_MS", "SIM_VIRTUAL_TIMEOUT_MS",
            "AT_STOP_TOLERANCE_RAD"]
 
@@ -196,13 +197,15 @@ class _CloseLater:
         pass
 
 
-def check_output_paths(cfg, *, record=None, report=None, render=None) -> None:
+def check_output_paths(cfg, *, record=None, report=None, render=None, inputs=()) -> None:
     """Refuse outputs that cannot be written before anything moves: a recording needs a .csv or
-    .mcap name, a report a .png name, a video the simulated rig and an .mp4/.gif name; every
-    output's folder is created. SessionError naming the option."""
+    .mcap name, a report a .png name, a video the simulated rig and an .mp4/.gif name; none may be
+    another output, the config, its rig model or one of `inputs` [(name, path)] (see
+    check_distinct); every output's folder is created. SessionError naming the option."""
     for flag, value in (("record", record), ("report", report), ("render", render)):
         if value is not None and not str(value).strip():      # (an empty name once recorded nothing, silently)
             raise SessionError(f"--{flag}: needs a file name, got an empty one")
+    check_distinct([("--record", record), ("--report", report), ("--render", render)], [*config_inputs(cfg), *inputs])
     if record and Path(record).suffix.lower() not in SUFFIXES:
         raise SessionError(f"--record {record}: a recording ends in .csv or .mcap")
     if render:
@@ -259,6 +262,33 @@ def check_png(option: str, path) -> None:
     as NAME.png while the run said NAME)."""
     if Path(path).suffix.lower() != ".png":
         raise SessionError(f"{option} {path}: the picture is a PNG; end its name in .png")
+
+
+def config_inputs(cfg) -> list:
+    """[(name, path)]: the files a command reads from its rig config (check_distinct's inputs)."""
+    return [(name, getattr(cfg, attr, None)) for name, attr in (("--config", "path"), ("the config's rig model", "model_path"))]
+
+
+def check_distinct(outputs, inputs=()) -> None:
+    """Refuse an output that is one of the command's inputs or another of its outputs, before
+    anything is written (`plan --log L --out L` once replaced the log with the trajectory CSV, and
+    `--out X --plot X` the CSV with the plot). `outputs`, `inputs`: [(name, path)], None paths left
+    out; the same file by any path (a link, a relative path). SessionError naming both."""
+    outputs = [(name, path) for name, path in outputs if path is not None and str(path).strip()]
+    inputs = [(name, path) for name, path in inputs if path is not None and str(path).strip()]
+    for i, (name, path) in enumerate(outputs):
+        for other, other_path in [*outputs[:i], *inputs]:
+            if _same_file(path, other_path):
+                raise SessionError(f"{name} {path}: the same file as {other} {other_path}, which writing it would "
+                                   f"destroy (give another file name)")
+
+
+def _same_file(a, b) -> bool:
+    try:
+        return Path(a).resolve() == Path(b).resolve() or (Path(a).exists() and Path(b).exists()
+                                                          and Path(a).samefile(b))
+    except (OSError, RuntimeError, ValueError):    # (a link loop, a name the system refuses)
+        return False
 
 
 def check_writable(option: str, path) -> None:

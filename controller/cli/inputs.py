@@ -49,12 +49,21 @@ def target_quat(args, gimbal) -> np.ndarray | None:
     """The target of --quat/--euler/--hpr/--look-at as a unit quaternion (4,), None if none given;
     BadInput naming the option when it is not a usable orientation."""
     unit = "rad" if args.rad else "deg"
+    if args.seq and args.euler is None:   # (it was dropped without a word with --quat, --hpr or --look-at)
+        raise BadInput("--seq applies to --euler only (--hpr is heading, pitch, bank in that order; --quat and "
+                       "--look-at have no sequence)")
+    if args.rad and args.euler is None and args.hpr is None and getattr(args, "start_theta", None) is None \
+            and (args.quat is not None or args.look_at is not None):
+        raise BadInput("--rad applies to angles (--euler, --hpr" + (", --from" if hasattr(args, "start_theta") else "")
+                       + "); --quat and --look-at have none")
     try:
         if args.quat is not None:
             q = np.array(args.quat, dtype=float)
-            if not np.all(np.isfinite(q)) or np.max(np.abs(q)) < 1e-9:  # (a norm of 1e308 overflows)
+            # any finite non-zero quaternion, normalised as scipy's Rotation.from_quat does (scaled
+            # first: the norm of 1e308 overflows, and 1e-10 was refused as zero)
+            if not np.all(np.isfinite(q)) or not np.any(q):
                 raise BadInput(f"--quat {' '.join(f'{v:g}' for v in q)}: not a usable quaternion (zero, NaN or inf)")
-            return quat_normalize(q)
+            return quat_normalize(q / np.max(np.abs(q)))
         if args.euler is not None:
             if not args.seq:
                 raise BadInput("--euler needs --seq (e.g. --seq ZYX for yaw, pitch, roll, intrinsic)")
@@ -67,15 +76,13 @@ def target_quat(args, gimbal) -> np.ndarray | None:
             return quat_from_hpr(*a, degrees=not args.rad)
         if args.look_at is not None:
             d = np.array(args.look_at, dtype=float)
-            if not np.all(np.isfinite(d)) or np.linalg.norm(d) < 1e-9:
+            if not np.all(np.isfinite(d)) or not np.any(d):
                 raise BadInput(f"--look-at {' '.join(f'{v:g}' for v in d)}: need a non-zero direction")
-            return look_at(d)
+            return look_at(d / np.max(np.abs(d)))   # (scaled: the norm of 1e300 overflowed, with a warning)
     except (RotationError, ValueError) as exc:
         if isinstance(exc, BadInput):
             raise
         raise BadInput(f"target: {exc}") from None
-    if args.seq:
-        raise BadInput("--seq applies to --euler only")
     return None
 
 

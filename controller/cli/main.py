@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import re
 import sys
 import traceback
 from pathlib import Path
@@ -51,6 +52,15 @@ COMMAND_GROUPS = (register_motion, register_replay, register_bus, register_simul
 
 
 class _Parser(argparse.ArgumentParser):
+    # A word that starts with '-' is a value, not an option, when it reads as a number: also with an
+    # exponent, and -inf / -nan (argparse's own test knows only -1 and -1.5: `--euler -1e-3 0 0`
+    # said "expected 3 arguments"). No option of ours looks like a number.
+    NEGATIVE_NUMBER = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$|^-(inf|infinity|nan)$", re.IGNORECASE)
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self._negative_number_matcher = self.NEGATIVE_NUMBER
+
     def error(self, message):               # one line, exit 2 (POSIX usage error)
         raise BadInput(f"{self.prog}: {message} (see {self.prog} --help)")
 

@@ -14,8 +14,8 @@ from controller.kinematics import UnreachableError
 from controller.planner.follow import MAX_GRID_SAMPLES
 from controller.replay import auto_speed, plan_log
 from controller.rotation import angle_between
-from controller.session import (Session, check_output_paths, check_png, check_writable, close_session, finishing,
-                                write_output)
+from controller.session import (Session, check_distinct, check_output_paths, check_png, check_writable, close_session,
+                                config_inputs, finishing, write_output)
 from controller.stream import Segment
 
 __all__ = ["register", "cmd_point", "cmd_home", "cmd_plan", "POINT_SETTLE_S"]
@@ -110,6 +110,11 @@ def cmd_plan(args, cfg, out) -> int:
     q = target_quat(args, cfg.gimbal)
     if (q is None) == (args.log is None):
         raise BadInput("plan: give a target (--quat, --euler, --hpr or --look-at) or --log LOG, not both")
+    for option, path in (("--out", args.out), ("--plot", args.plot)):
+        if path is not None and not path.strip():     # (an empty --out once wrote nothing, silently)
+            raise BadInput(f"{option}: needs a file name, got an empty one")
+    with command_errors(cfg.bus.port):
+        check_distinct([("--out", args.out), ("--plot", args.plot)], [*config_inputs(cfg), ("--log", args.log)])
     for option, path in (("--out", args.out), ("--plot", args.plot)):
         if path:  # before the plan, not after it
             with command_errors(cfg.bus.port):

@@ -28,7 +28,7 @@ from pathlib import Path
 from controller.cli.inputs import ALLOW_TRUNCATED_HELP, resolve_config
 from controller.cli.output import EXIT_PIPE, BadInput
 from controller.logs import FORMATS
-from controller.session import SessionError, check_writable, finishing
+from controller.session import SessionError, check_distinct, check_writable, finishing
 from controller.validate import (AUTO_SPEED, DEFAULT_CASE_TIMEOUT_S, LOCAL, LogOptions, Thresholds, ValidateError,
                                  case_line, json_object, junit_xml, local_jobs, make_cases, markdown_summary, open_engine,
                                  validate)
@@ -162,13 +162,15 @@ def cmd_validate(args, cfg, out) -> int:
         out_dir = _output_path("--out", args.out)
         configs = [resolve_config(c) for c in (args.configs or [args.config])]
         cases = make_cases(args.logs, configs, options, dry_run=args.dry_run, skip=[out_dir] if out_dir else ())
+        read = {("a log", c.log) for c in cases} | {("--config", c.config) for c in cases}
+        check_distinct([("--junit", junit), ("--summary", summary)], sorted(read, key=str))
         # By default no more local workers than cases (one case runs here, without starting any).
         # (nor more than cases when --jobs asks for more; past what this machine runs, refused)
         jobs = args.jobs if args.jobs is not None or args.scheduler else os.cpu_count() or 1
         if not args.scheduler:
             jobs = local_jobs(jobs, len(cases))
         engine = open_engine(jobs, args.scheduler)
-    except (ValidateError, ValueError) as exc:
+    except (ValidateError, ValueError, SessionError) as exc:
         raise BadInput(str(exc)) from None
     logging.getLogger("distributed").setLevel(logging.ERROR)    # a lost worker is reported per case
     bar = _Bar(not args.json)
