@@ -4,8 +4,8 @@ from controller.kinematics import UnreachableError
 from controller.planner.joint_trajectory import JointTrajectory
 from controller.planner.limits import Limits
 from controller.planner.online import JointState, OnlinePlan, OnlinePlanner
-from controller.planner.planner import Planner
+from controller.planner.planner import MAX_FOLLOW_SPEED, Planner
 from controller.planner.report import BoundWindow, PlanReport
 
 __all__ = ["Planner", "Limits", "JointTrajectory", "PlanReport", "BoundWindow", "UnreachableError", "JointState",
-           "OnlinePlan", "OnlinePlanner"]
+           "OnlinePlan", "OnlinePlanner", "MAX_FOLLOW_SPEED"]

@@ -86,9 +86,17 @@ class JointTrajectory:
         return float(self.t[-1] - self.t[0])
 
     def sample(self, t):
-        """(theta, theta_dot, theta_ddot), each (..., 3), at times t (...) seconds."""
-        t = np.asarray(t, dtype=np.float64)
+        """(theta, theta_dot, theta_ddot), each (..., 3), at times t (...) seconds; ValueError for a
+        time that is not a finite number (NaN and None gave NaN joint angles)."""
+        try:
+            if t is None:
+                raise TypeError
+            t = np.asarray(t, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise ValueError(f"sample: t must be times in seconds, got {t!r}") from None
         flat = t.reshape(-1)
+        if not np.all(np.isfinite(flat)):
+            raise ValueError(f"sample: t must be finite times in seconds, got {float(flat[~np.isfinite(flat)][0])}")
         if self.t.shape[0] == 1:
             out = [np.broadcast_to(self.theta[0], flat.shape + (3,)).copy(), np.zeros(flat.shape + (3,)), np.zeros(flat.shape + (3,))]
         else:

@@ -36,13 +36,16 @@ MOVE_RATE_HZ = 1000.0  # moves are stored at 1 kHz so 1 kHz sampling sees the pl
 
 def check_quat(q, name: str) -> np.ndarray:
     """One finite non-zero quaternion (4,) normalised; ValueError naming `name` otherwise."""
-    q = np.asarray(q, dtype=np.float64)
+    try:
+        q = np.asarray(q, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}: expected a quaternion (w, x, y, z), got {q!r}") from None
     if q.shape != (4,):
         raise ValueError(f"{name}: expected one quaternion of shape (4,) (w, x, y, z), got shape {q.shape}")
-    n = float(np.linalg.norm(q))
-    if not np.all(np.isfinite(q)) or n < 1e-12:
+    if not np.all(np.isfinite(q)) or not np.any(q):
         raise ValueError(f"{name}: expected a finite non-zero quaternion, got {q.tolist()}")
-    return q / n
+    q = q / np.max(np.abs(q))          # (the norm of 1e200 overflowed: it was refused as zero)
+    return q / float(np.linalg.norm(q))
 
 
 def _best_end(planner, start, target, solutions, jerk_limited):

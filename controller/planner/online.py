@@ -43,6 +43,9 @@ __all__ = ["JointState", "OnlinePlan", "OnlinePlanner", "retarget", "sampled", "
 RETARGET_RATE_HZ = 1000.0  # Planner.retarget's JointTrajectory, as the 1 kHz checks sample it
 TWO_PI = 2.0 * math.pi
 RATE_EPS = 1e-9  # [rad/s] joint rates below this count as zero (ruckig needs a positive speed)
+# A state's joint velocity or acceleration may be past its limit (a measurement, a stop in progress)
+# by at most this factor: past it no joint of the rig can be in that state
+STATE_RATE_FACTOR = 10.0
 _ZERO = (0.0, 0.0, 0.0)
 
 
@@ -197,7 +200,7 @@ class OnlinePlanner:
         given. Never raises for a valid input: a target outside the limits is clamped, a state
         that cannot stop before a stop gets the plan passing it least (see OnlinePlan.notes).
         ValueError naming the argument for malformed input."""
-        st = _check_state(state)
+        st = _check_state(state, self.limits, self.gimbal.names)
         q = _check_quat(target_q, "target_q")
         w = _check_rate(omega) if omega is not None else None
         sols = self.pose.inverse(q)
@@ -212,8 +215,9 @@ class OnlinePlanner:
         v_end = rates_at if w is not None and any(w) else None
         try:
             end = choose_end(self.profiles, self.pose, st, sols, self.profiles.brake(st), allowed, v_end)
-        except ValueError:  # pragma: no cover - round-off put the clamped pose's solutions past a stop
-            end = End(theta_c.tolist(), [math.inf] * 3, [0.0] * 3, False)
+        except ValueError:  # round-off put the (clamped) pose's solutions past a stop: the nearest one
+            near = theta_c if theta_c is not None else min(sols, key=lambda th: float(np.sum((th - np.array(st[0])) ** 2)))
+            end = End(np.clip(near, self._lo, self._hi).tolist(), [math.inf] * 3, [0.0] * 3, False)
         rates = _ZERO
         arrival = None
         if v_end is not None:
@@ -241,7 +245,7 @@ class OnlinePlanner:
         """Plan from `state` to rest at the joint angles theta (3,) rad, each clipped into its
         limits (a joint-space target: home, a park pose); synchronised where that costs nothing,
         kept to the stops as to_orientation. ValueError naming the argument for malformed input."""
-        st = _check_state(state)
+        st = _check_state(state, self.limits, self.gimbal.names)
         end = [min(max(x, self._lo[j]), self._hi[j]) for j, x in enumerate(_check_vector(theta, "theta"))]
         allowed = self._allowed(st)
         synced = self.profiles.plan(st, end, _ZERO)  # each joint's own time-optimal duration, to judge synchronising by
@@ -270,7 +274,7 @@ class OnlinePlanner:
         joint rates J^-1 omega at the current pose, inside the rate limits (pointing first on a
         rig with a boresight), reached jerk-limited; each joint brakes to rest at a stop it runs
         towards. J changes as the joints move: re-plan every tick to keep following omega."""
-        st = _check_state(state)
+        st = _check_state(state, self.limits, self.gimbal.names)
         w = _check_rate(omega)
         rates, how = joint_rates(self.pose, st[0], w, self.profiles.vmax)
         rates = [r if abs(r) > RATE_EPS else 0.0 for r in rates]
@@ -406,13 +410,26 @@ def _check_vector(x, name: str) -> list:
     return v
 
 
-def _check_state(state):
+def _check_state(state, limits=None, names=("joint 1", "joint 2", "joint 3")):
+    """(theta, theta_dot, theta_ddot) as three lists; ValueError naming the part that is malformed,
+    or (given `limits`) a rate past STATE_RATE_FACTOR times its joint's limit: not a state any
+    joint of the rig can be in (1e8 rad/s once ended in an internal error, and 100 rad/s in a
+    plan of half an hour)."""
     try:
         theta, theta_dot, theta_ddot = state
     except (TypeError, ValueError):
         raise ValueError("state: expected (theta, theta_dot, theta_ddot), each of shape (3,)") from None
-    return (_check_vector(theta, "state.theta"), _check_vector(theta_dot, "state.theta_dot"),
-            _check_vector(theta_ddot, "state.theta_ddot"))
+    st = (_check_vector(theta, "state.theta"), _check_vector(theta_dot, "state.theta_dot"),
+          _check_vector(theta_ddot, "state.theta_ddot"))
+    if limits is not None:
+        for part, values, bound, unit in (("theta_dot", st[1], limits.velocity, "rad/s"),
+                                          ("theta_ddot", st[2], limits.acceleration, "rad/s^2")):
+            for j in range(3):
+                if abs(values[j]) > STATE_RATE_FACTOR * float(bound[j]):
+                    raise ValueError(f"state.{part}: {values[j]:.6g} {unit} on joint '{names[j]}' is past "
+                                     f"{STATE_RATE_FACTOR:g} times its limit ({float(bound[j]):.6g} {unit}): "
+                                     f"not a state the rig can be in")
+    return st
 
 
 def _check_quat(q, name: str) -> tuple:
@@ -438,7 +455,7 @@ def retarget(planner, state, target_q, online: OnlinePlanner | None = None):
     Unlike a live re-plan it refuses what it cannot do: UnreachableError naming the joint for a
     target outside the limits (as Planner.move) or for a state that cannot stop before a stop.
     Returns (JointTrajectory, PlanReport)."""
-    st = _check_state(state)
+    st = _check_state(state, planner.limits, planner.gimbal.names)
     planner.check_start(st[0], "state.theta")
     q = _check_quat(target_q, "target_q")
     planner.gimbal.nearest(np.array(q), np.array(st[0]), planner.limits.position)  # UnreachableError naming the joint

@@ -25,7 +25,12 @@ from controller.planner.online import OnlinePlanner, retarget
 from controller.planner.threads import one_blas_thread
 from controller.planner.transitions import joint_move
 
-__all__ = ["Planner"]
+__all__ = ["Planner", "MAX_FOLLOW_SPEED"]
+
+# follow()'s max_speed at most: a log played a million times slower than recorded, far past any
+# speed a replay asks for (--speed, whose grid is bounded long before); past it the speed search's
+# powers of the speed overflow
+MAX_FOLLOW_SPEED = 1e6
 
 
 class Planner:
@@ -72,7 +77,10 @@ class Planner:
     def check_start(self, start_theta, name="start_theta") -> np.ndarray:
         """start_theta as a (3,) float array [rad]; ValueError naming `name` and the joint when it
         is not three finite angles inside the position limits (1e-9 rad tolerance)."""
-        th = np.asarray(start_theta, dtype=np.float64)
+        try:
+            th = np.asarray(start_theta, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise ValueError(f"{name}: expected three joint angles [rad], got {start_theta!r}") from None
         if th.shape != (3,):
             raise ValueError(f"{name}: expected joint angles of shape (3,) rad, got shape {th.shape}")
         if not np.all(np.isfinite(th)):
@@ -110,8 +118,9 @@ class Planner:
         log is followed within 0.05 deg). Returns (JointTrajectory, PlanReport); see
         controller.planner.follow for the method.
         """
-        if not (isinstance(max_speed, (int, float)) and max_speed > 0 and np.isfinite(max_speed)):
-            raise ValueError(f"follow: max_speed must be a positive number, got {max_speed!r}")
+        if not (isinstance(max_speed, (int, float)) and 0 < max_speed <= MAX_FOLLOW_SPEED):
+            # (1e103 overflowed only when the report was read, far from this call)
+            raise ValueError(f"follow: max_speed must be a positive number up to {MAX_FOLLOW_SPEED:g}, got {max_speed!r}")
         with one_blas_thread():
             return follow(self, times, quats, start_theta, float(max_speed))
 
@@ -139,5 +148,26 @@ class Planner:
         JointTrajectory."""
         start = self.check_start(start_theta)
         end = self.check_start(end_theta, "end_theta")
-        return joint_move(self.limits, start, end, self.rate_hz, end_theta_dot, end_theta_ddot)
+        rates = [self._check_rates(x, name, bound, unit) for x, name, bound, unit in (
+            (end_theta_dot, "end_theta_dot", self.limits.velocity, "rad/s"),
+            (end_theta_ddot, "end_theta_ddot", self.limits.acceleration, "rad/s^2"))]
+        return joint_move(self.limits, start, end, self.rate_hz, *rates)
+
+    def _check_rates(self, x, name, bound, unit):
+        """x (None, or three finite rates inside `bound` (3,), 1e-6 relative tolerance) as an
+        array; ValueError naming `name` and the joint (a rate past its limit was clipped to it, and
+        NaN set to 0, without a word: the move ended in another state than asked)."""
+        if x is None:
+            return None
+        try:
+            a = np.asarray(x, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise ValueError(f"{name}: expected three numbers [{unit}], got {x!r}") from None
+        if a.shape != (3,) or not np.all(np.isfinite(a)):
+            raise ValueError(f"{name}: expected three finite numbers [{unit}], got {a.tolist()}")
+        for j in range(3):
+            if abs(a[j]) > float(bound[j]) * (1.0 + 1e-6):
+                raise ValueError(f"{name}: joint '{self.gimbal.names[j]}' at {a[j]:.6g} {unit} is past its limit "
+                                 f"({float(bound[j]):.6g} {unit})")
+        return a
 
