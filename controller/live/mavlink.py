@@ -26,12 +26,18 @@ What it does (MAVLink 2; message names as in the common message set):
   refused while it is stale.
 - GIMBAL_DEVICE_ATTITUDE_STATUS at status_rate_hz (default 10 Hz) to everyone: the measured
   attitude in the vehicle frame with YAW_IN_VEHICLE_FRAME and delta_yaw = the vehicle heading (NaN
-  without vehicle state), the measured angular velocity, failure_flags from servo hardware errors,
-  a fault (comms / software) and joints held at a limit, NO_MANAGER until a first setpoint.
-- Manager (on unless manager=False): GIMBAL_MANAGER_SET_ATTITUDE, GIMBAL_MANAGER_SET_PITCHYAW and
-  MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW (degrees) for gimbal_device_id 0 or this component; a NaN angle
-  keeps that angle where it is; MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE sets who is in primary control
-  (then others are refused: DENIED, or ignored and counted); GIMBAL_MANAGER_STATUS at 5 Hz.
+  without fresh vehicle state), the measured angular velocity, failure_flags from servo hardware
+  errors, a fault (comms / software) and joints held at a limit, NO_MANAGER until a first setpoint;
+  flags are the ones in effect (YAW_LOCK for a locked yaw in either frame).
+- Manager (on unless manager=False): GIMBAL_MANAGER_SET_ATTITUDE, GIMBAL_MANAGER_SET_PITCHYAW,
+  GIMBAL_MANAGER_SET_MANUAL_CONTROL (unitless -1..1: the rig's angle range, its rate limits) and
+  MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW (degrees) for gimbal_device_id 0 or this component. RETRACT /
+  NEUTRAL act whatever the angles; a NaN angle keeps that axis's demand (the last target, or where
+  the camera is without one); an angle on one axis with a rate on the other is refused (FAILED,
+  counted); rates must be repeated within control.command_timeout_s. MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE
+  sets who is in primary control (then others are refused: DENIED, or ignored and counted). Both
+  commands naming another gimbal_device_id (param7) are answered FAILED when addressed to this
+  component (silent when broadcast) and change nothing. GIMBAL_MANAGER_STATUS at 5 Hz.
   Manager and device are one component: the manager messages name this component as their
   gimbal_device_id and the device messages carry gimbal_device_id 0, as for a separate device.
 
@@ -45,6 +51,7 @@ Accepted addressing: target_system 0 or ours, target_component 0 or ours (ArduPi
 gimbal, PX4 and MAVSDK broadcast). Everything else is ignored. Counted in the rig's status
 (``counters``): mavlink_bad_data (bad CRC, bad frames), mavlink_unknown (unknown message ids),
 mavlink_other_target, mavlink_malformed (NaN/inf/zero where a value is needed, bad quaternions),
+mavlink_unsupported (well-formed but not carried out: an angle on one axis with a rate on the other),
 mavlink_not_in_control, mavlink_earth_frame_stale, mavlink_send_errors, mavlink_internal_errors.
 """
 from __future__ import annotations
@@ -62,13 +69,18 @@ from controller.live.mavlink_link import DEFAULT_STATUS_RATE_HZ, M, check_status
 from controller.rotation import (euler_from_quat, matrix_from_quat, quat_conjugate, quat_from_euler, quat_multiply,
                                  rotvec_from_quat)
 
-__all__ = ["MavlinkGimbal", "VEHICLE_STALE_S", "HEARTBEAT_HZ", "MANAGER_STATUS_HZ"]
+__all__ = ["MavlinkGimbal", "Unsupported", "VEHICLE_STALE_S", "HEARTBEAT_HZ", "MANAGER_STATUS_HZ"]
 
 HEARTBEAT_HZ = 1.0
 MANAGER_STATUS_HZ = 5.0
 VEHICLE_STALE_S = 1.0          # AUTOPILOT_STATE_FOR_GIMBAL_DEVICE older than this is stale
 FIRMWARE_VERSION = (0, 1, 0)   # major, minor, patch of this package (GIMBAL_DEVICE_INFORMATION)
 MAX_ANGLE_RAD = math.radians(MAX_ANGLE_DEG)  # (controller.live.targets)
+
+
+class Unsupported(ValueError):
+    """A well-formed setpoint the device does not carry out (one line why): counted
+    mavlink_unsupported, and a command asking for it is answered MAV_RESULT_FAILED (as ArduPilot)."""
 
 
 class MavlinkGimbal:
@@ -84,6 +96,7 @@ class MavlinkGimbal:
         self.axes = fr.joint_axes(self.cfg)
         self.limits = fr.device_limits(self.cfg)
         self.caps = fr.cap_flags(self.cfg)
+        self.manual = fr.manual_ranges(self.cfg)
         self.periods = {"status": 1.0 / rate, "manager": 1.0 / MANAGER_STATUS_HZ, "heartbeat": 1.0 / HEARTBEAT_HZ}
         self._thread = None
         self._stop = threading.Event()
@@ -179,6 +192,7 @@ class MavlinkGimbal:
             "AUTOPILOT_STATE_FOR_GIMBAL_DEVICE": self._autopilot_state,
             "GIMBAL_MANAGER_SET_ATTITUDE": self._manager_set_attitude,
             "GIMBAL_MANAGER_SET_PITCHYAW": self._manager_set_pitchyaw,
+            "GIMBAL_MANAGER_SET_MANUAL_CONTROL": self._manager_manual_control,
         }.get(kind)
         if handler is None:
             return                                   # other traffic on the link: not for a gimbal device
@@ -189,6 +203,8 @@ class MavlinkGimbal:
             handler(msg, received_ns)
         except RigFault:
             pass                                     # the rig stopped: the status says so to everyone
+        except Unsupported:
+            self.controller.counters.add("mavlink_unsupported")
         except ValueError:
             self._malformed()                        # values the rig refused (controller.live.targets)
         except Exception:                            # a defect must not end the device: count it, serve on
@@ -271,13 +287,31 @@ class MavlinkGimbal:
             return
         self._pitch_yaw(int(msg.flags) & 0xFFFF, *values, received_ns)
 
+    def _manager_manual_control(self, msg, received_ns: int) -> None:
+        """A stick's unitless -1..1 (mavlink_frames.from_manual: the rig's angle range, its rate
+        limits), then the same rules as GIMBAL_MANAGER_SET_PITCHYAW; outside -1..1 is malformed."""
+        if not self._manager_ok(msg):
+            return
+        values = fr.from_manual(self.manual, msg.pitch, msg.yaw, msg.pitch_rate, msg.yaw_rate)
+        self._pitch_yaw(int(msg.flags) & 0xFFFF, *values, received_ns)
+
     def _pitch_yaw(self, flags: int, pitch, yaw, pitch_rate, yaw_rate, received_ns: int) -> None:
-        """Manager pitch/yaw [rad, rad/s]: angles (a NaN one kept where the camera is) or rates.
-        ValueError for angles past MAX_ANGLE_DEG (a mistake, not an orientation)."""
+        """Manager pitch/yaw [rad, rad/s]: RETRACT / NEUTRAL whatever the angles (as for the other
+        setpoints), else angles (a NaN one keeps that axis's demand, see _demand_in_frame) or rates.
+        ValueError for angles past MAX_ANGLE_DEG (a mistake, not an orientation); Unsupported for
+        an angle on one axis with a rate only on the other (an attitude to hold and a turn at once:
+        no one target of the rig is both)."""
         if max(abs(pitch) if math.isfinite(pitch) else 0.0, abs(yaw) if math.isfinite(yaw) else 0.0) > MAX_ANGLE_RAD:
             raise ValueError(f"pitch/yaw: angles of at most {MAX_ANGLE_DEG:g} deg")
-        if math.isfinite(pitch) or math.isfinite(yaw):
-            cur_yaw, cur_pitch, _ = euler_from_quat(self._camera_in_frame(flags), "ZYX")
+        if flags & (M.GIMBAL_DEVICE_FLAGS_RETRACT | M.GIMBAL_DEVICE_FLAGS_NEUTRAL):
+            self._setpoint(flags, None, np.full(3, np.nan), received_ns)
+            return
+        angled = math.isfinite(pitch) or math.isfinite(yaw)
+        if angled and ((math.isfinite(pitch_rate) and not math.isfinite(pitch))
+                       or (math.isfinite(yaw_rate) and not math.isfinite(yaw))):
+            raise Unsupported("pitch/yaw: an angle on one axis with a rate on the other")
+        if angled:
+            cur_yaw, cur_pitch, _ = euler_from_quat(self._demand_in_frame(flags), "ZYX")
             q = quat_from_euler([yaw if math.isfinite(yaw) else cur_yaw,
                                  pitch if math.isfinite(pitch) else cur_pitch, 0.0], "ZYX")
             self._setpoint(flags, q, np.full(3, np.nan), received_ns)
@@ -300,12 +334,15 @@ class MavlinkGimbal:
         if earth and self.vehicle_q is not None and not self._vehicle_fresh():
             self.controller.counters.add("mavlink_earth_frame_stale")
             return
+        vehicle_frame = flags & M.GIMBAL_DEVICE_FLAGS_YAW_IN_VEHICLE_FRAME
+        # an attitude written in the vehicle frame but locked is held in the earth frame (below):
+        # the status says YAW_LOCK, the flag in effect
+        yaw_locked = earth or bool(q is not None and vehicle_frame and flags & M.GIMBAL_DEVICE_FLAGS_YAW_LOCK)
         roll_locked, pitch_locked = fr.locked_axes(flags)
         self.flags = ((M.GIMBAL_DEVICE_FLAGS_ROLL_LOCK if roll_locked else 0)
                       | (M.GIMBAL_DEVICE_FLAGS_PITCH_LOCK if pitch_locked else 0)
-                      | (M.GIMBAL_DEVICE_FLAGS_YAW_LOCK if earth else 0))
+                      | (M.GIMBAL_DEVICE_FLAGS_YAW_LOCK if yaw_locked else 0))
         if q is not None:
-            vehicle_frame = flags & M.GIMBAL_DEVICE_FLAGS_YAW_IN_VEHICLE_FRAME
             if vehicle_frame and flags & M.GIMBAL_DEVICE_FLAGS_YAW_LOCK and self.vehicle_q is not None:
                 # lock = behaviour, frame = how the number is written (2022 redesign): a yaw given
                 # relative to the heading but locked is held where it points now, in the earth frame
@@ -330,7 +367,26 @@ class MavlinkGimbal:
 
     def _camera_in_frame(self, flags: int) -> np.ndarray:
         """The measured camera attitude in the setpoint's yaw frame (vehicle or earth), MAVLink."""
-        q_body = fr.mav_from_rig(self.controller.status().q)
+        return self._in_frame(fr.mav_from_rig(self.controller.status().q), flags)
+
+    def _demand_in_frame(self, flags: int) -> np.ndarray:
+        """The camera attitude last asked for, in the setpoint's yaw frame (MAVLink): what a NaN
+        angle keeps ("not given": that axis's demand is unchanged). The held MAVLink setpoint while
+        it is the rig's latest target, else the rig's own orientation target (one given over JSON
+        lines or from Python, or home); the measured attitude only without either (a rate, a
+        retract, nothing yet): filling from the measurement mid-move would drop the demand."""
+        c = self.controller
+        if self.setpoint is not None and c.target_seq == self._my_seq:
+            q, sp_flags = self.setpoint
+            return self._in_frame(fr.body_target(q, sp_flags, self._vehicle()), flags)
+        st = c.status()
+        target = st.requested if st.mode == "hold" else st.target if st.mode == "home" else None
+        if target is not None and st.target_seq == c.target_seq:
+            return self._in_frame(fr.mav_from_rig(target), flags)
+        return self._in_frame(fr.mav_from_rig(st.q), flags)
+
+    def _in_frame(self, q_body, flags: int) -> np.ndarray:
+        """A camera attitude relative to the body (MAVLink FRD) in the setpoint's yaw frame."""
         vq = self._vehicle()
         q_vf = fr.vehicle_frame_attitude(q_body, vq)
         if fr.yaw_is_earth(flags) and vq is not None:
@@ -365,10 +421,16 @@ class MavlinkGimbal:
             self._request_message(msg, p[0], direct)
         elif cmd == M.MAV_CMD_SET_MESSAGE_INTERVAL:
             self._set_interval(msg, p[0], p[1], direct)
-        elif cmd == M.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW and self.manager:
-            self._pitchyaw_command(msg, p, received_ns)
-        elif cmd == M.MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE and self.manager:
-            self._configure(msg, p)
+        elif cmd in (M.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW, M.MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE) and self.manager:
+            if not self._my_device(p[6]):
+                self.controller.counters.add("mavlink_other_target")
+                if direct:                               # addressed to us: the command protocol wants an answer
+                    self._ack(msg, M.MAV_RESULT_FAILED)
+                return                                   # (broadcast: another gimbal's manager answers)
+            if cmd == M.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW:
+                self._pitchyaw_command(msg, p, received_ns)
+            else:
+                self._configure(msg, p)
         elif direct:
             self._ack(msg, M.MAV_RESULT_UNSUPPORTED)
 
@@ -404,11 +466,11 @@ class MavlinkGimbal:
         self._due[name] = time.monotonic()
         self._ack(msg, M.MAV_RESULT_ACCEPTED)
 
+    def _my_device(self, device_id) -> bool:
+        """param7 of the manager commands (gimbal_device_id): 0 (all gimbals) or this component."""
+        return math.isfinite(device_id) and int(round(device_id)) in (0, self.compid)
+
     def _pitchyaw_command(self, msg, p, received_ns: int) -> None:
-        device_id = p[6]
-        if not math.isfinite(device_id) or int(round(device_id)) not in (0, self.compid):
-            self.controller.counters.add("mavlink_other_target")
-            return                                        # another gimbal's: its manager answers
         if not self._in_control(msg):
             self.controller.counters.add("mavlink_not_in_control")
             self._ack(msg, M.MAV_RESULT_DENIED)
@@ -422,6 +484,10 @@ class MavlinkGimbal:
         pitch, yaw, pitch_rate, yaw_rate = np.radians(values)
         try:
             self._pitch_yaw(int(flags) & 0xFFFF, pitch, yaw, pitch_rate, yaw_rate, received_ns)
+        except Unsupported:                              # well-formed, but not something the rig does
+            self.controller.counters.add("mavlink_unsupported")
+            self._ack(msg, M.MAV_RESULT_FAILED)
+            return
         except RigFault:
             self._ack(msg, M.MAV_RESULT_FAILED)
             return
@@ -499,11 +565,13 @@ class MavlinkGimbal:
             w, delta_yaw, delta_rate = w_body, math.nan, math.nan
         else:
             psi = fr.yaw_of(vq)
-            w_vehicle = self.vehicle_omega if self._vehicle_fresh() else np.zeros(3)
+            fresh = self._vehicle_fresh()
+            w_vehicle = self.vehicle_omega if fresh else np.zeros(3)
             yaw_rate = float((matrix_from_quat(vq) @ w_vehicle)[2])
             w_earth = matrix_from_quat(vq) @ (w_body + w_vehicle)
             w = matrix_from_quat(fr.yaw_quat(-psi)) @ w_earth - np.array([0.0, 0.0, yaw_rate])
-            delta_yaw, delta_rate = psi, yaw_rate
+            # a stale heading is not known any more (the spec's NaN), though q keeps the last one
+            delta_yaw, delta_rate = (psi, yaw_rate) if fresh else (math.nan, math.nan)
         failures = fr.failure_flags(st, self.axes, self.no_manager)
         self._send("gimbal_device_attitude_status", 0, 0, self._boot_ms(), self._status_flags(st), q,
                    float(w[0]), float(w[1]), float(w[2]), failures, delta_yaw=delta_yaw,

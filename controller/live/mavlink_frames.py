@@ -22,6 +22,9 @@ Decisions where the protocol leaves room (the answers ArduPilot and PX4 users ex
 - Rates are Euler-angle rates (yaw about the vertical, pitch about the camera's horizontal axis,
   roll about its boresight), as PX4 integrates them, turned into an angular velocity at the
   camera's attitude when the command arrives (managers repeat commands at 5-50 Hz).
+- GIMBAL_MANAGER_SET_MANUAL_CONTROL's unitless -1..1 (a stick): 0 straight ahead and level, +-1
+  the device's angle limits on either side, and for rates the joint's velocity limit (PX4 scales
+  them by its own range and maximum rate parameters; the rig's config is ours).
 - Status q is reported in the vehicle frame with YAW_IN_VEHICLE_FRAME and delta_yaw = the vehicle
   heading (NaN when unknown): what ArduPilot reads, and exact for any receiver that reads the flags.
 """
@@ -36,7 +39,8 @@ from controller.rotation import euler_from_quat, quat_conjugate, quat_from_euler
 
 __all__ = ["rig_from_mav", "mav_from_rig", "vec_rig_from_mav", "vec_mav_from_rig", "yaw_of", "yaw_quat",
            "yaw_is_earth", "locked_axes", "body_target", "vehicle_at", "target_rate", "euler_rates_to_omega", "vehicle_frame_attitude",
-           "joint_axes", "device_limits", "cap_flags", "failure_flags", "AXES", "CRITICAL_FAILURES"]
+           "joint_axes", "device_limits", "cap_flags", "failure_flags", "manual_ranges", "from_manual", "AXES",
+           "CRITICAL_FAILURES"]
 
 AXES = ("roll", "pitch", "yaw")
 F = mav  # the flag and enum values (GIMBAL_DEVICE_FLAGS_*, ...) exactly as pymavlink defines them
@@ -172,6 +176,44 @@ def device_limits(cfg) -> dict[str, tuple[float, float]]:
         lo, hi = sorted((s * low, s * high))
         out[axis] = (max(lo, -span[axis]), min(hi, span[axis]))
     return out
+
+
+def manual_ranges(cfg) -> dict[str, tuple[float, float, float]]:
+    """What GIMBAL_MANAGER_SET_MANUAL_CONTROL's unitless -1..1 means on this rig, per axis ("pitch",
+    "yaw"): (angle at -1, angle at +1 [rad], rate at +-1 [rad/s]). The angles are the device's
+    limits (device_limits; +-90 deg pitch, +-180 deg yaw where no joint turns about the axis), the
+    rate the velocity limit of the joint that turns about the axis (else the slowest joint's)."""
+    limits = device_limits(cfg)
+    velocity = [float(v) for v in cfg.limits.velocity]
+    span = {"pitch": math.pi / 2, "yaw": math.pi}
+    out = {}
+    for axis in ("pitch", "yaw"):
+        lo, hi = limits[axis]
+        if not (math.isfinite(lo) and math.isfinite(hi)):
+            lo, hi = -span[axis], span[axis]
+        joints = [j for j, a in enumerate(joint_axes(cfg)) if a == axis]
+        out[axis] = (lo, hi, velocity[joints[0]] if joints else min(velocity))
+    return out
+
+
+def from_manual(ranges, pitch, yaw, pitch_rate, yaw_rate) -> tuple[float, float, float, float]:
+    """GIMBAL_MANAGER_SET_MANUAL_CONTROL's unitless values (-1..1, NaN = not given) -> pitch, yaw
+    [rad] and pitch, yaw rates [rad/s] by ``ranges`` (manual_ranges): 0 is straight ahead and level,
+    +-1 the stops on either side (a range that excludes 0 is spread linearly instead), +-1 of a
+    rate the axis's rate limit. ValueError for inf or a value outside -1..1."""
+    values = [float(v) for v in (pitch, yaw, pitch_rate, yaw_rate)]
+    for name, v in zip(("pitch", "yaw", "pitch_rate", "yaw_rate"), values):
+        if not math.isnan(v) and not -1.0 <= v <= 1.0:
+            raise ValueError(f"manual control: {name} must be -1..1 or NaN, got {v:g}")
+
+    def angle(x, lo, hi):
+        if math.isnan(x):
+            return math.nan
+        if lo <= 0.0 <= hi:
+            return x * hi if x >= 0.0 else -x * lo
+        return lo + 0.5 * (x + 1.0) * (hi - lo)
+    (p_lo, p_hi, p_rate), (y_lo, y_hi, y_rate) = ranges["pitch"], ranges["yaw"]
+    return (angle(values[0], p_lo, p_hi), angle(values[1], y_lo, y_hi), values[2] * p_rate, values[3] * y_rate)
 
 
 def cap_flags(cfg) -> int:

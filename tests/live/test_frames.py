@@ -158,3 +158,16 @@ def test_failure_flags_from_servo_errors_faults_and_limits():
     assert fr.failure_flags(st, axes, False) == mav.GIMBAL_DEVICE_ERROR_FLAGS_COMMS_ERROR
     st = _status(faults=("boom",), fault_kind="internal")
     assert fr.failure_flags(st, axes, False) & fr.CRITICAL_FAILURES
+
+
+def test_manual_control_spans_the_device_limits_and_the_joint_rate():
+    ranges = fr.manual_ranges(CAMERA)                                     # pitch -90..45, yaw +-180, 240 deg/s
+    deg = lambda values: np.degrees(np.array(values, dtype=float))
+    assert deg(fr.from_manual(ranges, 0.0, 0.0, 0.0, 0.0)) == pytest.approx([0, 0, 0, 0])   # centred: level, ahead
+    assert deg(fr.from_manual(ranges, -1.0, 1.0, 1.0, -0.5)) == pytest.approx([-90, 180, 240, -120])
+    assert deg(fr.from_manual(ranges, 0.5, -0.25, math.nan, math.nan))[:2] == pytest.approx([22.5, -45])
+    assert np.isnan(fr.from_manual(ranges, math.nan, 0.0, math.nan, 0.0)[0])             # NaN stays "not given"
+    for bad in (1.01, -2.0, math.inf):
+        with pytest.raises(ValueError, match="-1..1"):
+            fr.from_manual(ranges, bad, 0.0, math.nan, math.nan)
+    assert fr.from_manual({"pitch": (0.2, 1.0, 1.0), "yaw": (-1.0, 1.0, 2.0)}, -1.0, 0.0, 0.0, 1.0) == (0.2, 0.0, 0.0, 2.0)

@@ -425,3 +425,171 @@ def test_a_device_on_a_serial_line(controller):
         gimbal.close()
         os.close(master)
         os.close(slave)
+
+
+def until(controller, done, what: str, each=None):
+    """The first Status of the rig satisfying done (streaming with each() meanwhile)."""
+    deadline = time.monotonic() + TIMEOUT_S
+    while time.monotonic() < deadline:
+        if each is not None:
+            each()
+        st = controller.status()
+        if st.target_seq >= controller.target_seq and done(st):
+            return st
+        time.sleep(0.05)
+    raise AssertionError(f"{what}: not within {TIMEOUT_S} s: {controller.status().to_dict()}")
+
+
+def handled(client):
+    """Return once the device has handled everything the client sent before (it answers in order)."""
+    client.request(M.MAVLINK_MSG_ID_GIMBAL_DEVICE_INFORMATION)
+    assert client.ack(M.MAV_CMD_REQUEST_MESSAGE, "(sync)").result == M.MAV_RESULT_ACCEPTED
+
+
+def pitchyaw(client, pitch_deg, yaw_deg, flags=0, device_id=0):
+    rad = lambda v: math.radians(v) if math.isfinite(v) else NAN
+    client.mav.gimbal_manager_set_pitchyaw_send(1, 154, flags, device_id, rad(pitch_deg), rad(yaw_deg), NAN, NAN)
+
+
+def test_retract_and_neutral_act_without_angles(device, controller):
+    """RETRACT / NEUTRAL with every angle and rate NaN (how ArduPilot and QGC send them) act, by
+    the manager message and by the command."""
+    _, client = device
+    settle(controller, "pitch -30 yaw 20", each=lambda: pitchyaw(client, -30, 20))
+    handled(client)
+    seq = controller.target_seq
+    pitchyaw(client, NAN, NAN, flags=M.GIMBAL_MANAGER_FLAGS_NEUTRAL)
+    st = settle(controller, "NEUTRAL by GIMBAL_MANAGER_SET_PITCHYAW", done=lambda st: st.mode == "home", since=seq)
+    assert np.degrees(st.theta) == pytest.approx([0, 0, 0], abs=0.5)
+    client.mav.command_long_send(1, 154, M.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW, 0, NAN, NAN, NAN, NAN,
+                                 M.GIMBAL_MANAGER_FLAGS_RETRACT, 0, 0)
+    assert client.ack(M.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW, "RETRACT").result == M.MAV_RESULT_ACCEPTED
+    until(controller, lambda st: st.mode == "retract" and not st.torque, "RETRACT by DO_GIMBAL_MANAGER_PITCHYAW")
+    seq = controller.target_seq
+    client.mav.gimbal_manager_set_attitude_send(1, 154, M.GIMBAL_MANAGER_FLAGS_NEUTRAL, 0, [NAN] * 4, NAN, NAN, NAN)
+    st = settle(controller, "NEUTRAL by GIMBAL_MANAGER_SET_ATTITUDE", done=lambda st: st.mode == "home", since=seq)
+    assert st.torque
+
+
+def test_a_nan_angle_keeps_that_axis_demand(device, controller):
+    """A yaw-only retarget mid-tilt keeps the pitch asked for (not the pitch the camera had on the
+    way), and a NaN angle after a target from Python keeps that target's angle (not the clamped one)."""
+    _, client = device
+    settle(controller, "level", each=lambda: pitchyaw(client, 0, 0))
+    handled(client)
+    pitchyaw(client, -60, 0)
+    pitchyaw(client, NAN, 30)                          # at once: the camera has hardly begun to tilt
+    handled(client)
+    st = settle(controller, "pitch -60 kept, yaw 30", new=False)
+    assert euler_deg(fr.mav_from_rig(st.q))[1:] == pytest.approx([-60.0, 30.0], abs=0.5)
+
+    controller.point(quat=fr.rig_from_mav(mavq(0, 70, 0)))      # 70 deg up: the pitch joint stops at 45 up
+    settle(controller, "up into the stop", done=lambda st: st.clamped, new=False)
+    pitchyaw(client, NAN, 20)
+    handled(client)
+    st = until(controller, lambda st: st.requested is not None, "the yaw-only target")
+    assert euler_deg(fr.mav_from_rig(st.requested)) == pytest.approx([0.0, 70.0, 20.0], abs=0.01)
+
+
+def test_configure_for_another_gimbal_device_changes_nothing(device):
+    _, client = device
+
+    def primary():
+        client.request(M.MAVLINK_MSG_ID_GIMBAL_MANAGER_STATUS)
+        client.ack(M.MAV_CMD_REQUEST_MESSAGE)
+        m = client.wait(client.of_type("GIMBAL_MANAGER_STATUS"), "GIMBAL_MANAGER_STATUS")
+        return m.primary_control_sysid, m.primary_control_compid
+
+    configure = M.MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE
+    client.mav.command_long_send(1, 154, configure, 0, 42, 1, -1, -1, 0, 0, 155)     # gimbal device 155's
+    assert client.ack(configure, "device 155").result == M.MAV_RESULT_FAILED
+    assert primary() == (0, 0)
+    client.mav.command_long_send(1, 154, configure, 0, 42, 1, -1, -1, 0, 0, 154)     # ours, by its id
+    assert client.ack(configure, "device 154").result == M.MAV_RESULT_ACCEPTED
+    assert primary() == (42, 1)
+    client.mav.command_long_send(1, 154, configure, 0, 0, 0, -1, -1, 0, 0, 0)        # all gimbals
+    assert client.ack(configure, "all devices").result == M.MAV_RESULT_ACCEPTED
+    assert primary() == (0, 0)
+
+
+def test_an_angle_with_a_rate_on_the_other_axis_is_refused(device, controller):
+    _, client = device
+    settle(controller, "level", each=lambda: pitchyaw(client, 0, 0))
+    handled(client)
+    seq, before = controller.target_seq, controller.counters.snapshot()
+    client.mav.command_long_send(1, 154, M.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW, 0, -10, NAN, NAN, 30, 0, 0, 0)
+    assert client.ack(M.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW, "pitch angle, yaw rate").result == M.MAV_RESULT_FAILED
+    client.mav.gimbal_manager_set_pitchyaw_send(1, 154, 0, 0, NAN, math.radians(30), math.radians(10), NAN)
+    handled(client)
+    assert controller.target_seq == seq
+    after = controller.counters.snapshot()
+    assert after.get("mavlink_unsupported", 0) - before.get("mavlink_unsupported", 0) == 2
+
+
+def test_a_locked_yaw_in_the_vehicle_frame_is_reported_as_yaw_lock(device, controller):
+    _, client = device
+    for _ in range(3):
+        client.mav.autopilot_state_for_gimbal_device_send(0, 0, 0, mavq(0, 0, 30), 0, 0, 0, 0, 0, NAN,
+                                                          M.ESTIMATOR_ATTITUDE, M.MAV_LANDED_STATE_IN_AIR)
+    flags = M.GIMBAL_MANAGER_FLAGS_ROLL_LOCK | M.GIMBAL_MANAGER_FLAGS_PITCH_LOCK | M.GIMBAL_MANAGER_FLAGS_YAW_IN_VEHICLE_FRAME
+    pitchyaw(client, -20, 10, flags=flags | M.GIMBAL_MANAGER_FLAGS_YAW_LOCK)
+    for kind, msg_id in (("GIMBAL_DEVICE_ATTITUDE_STATUS", M.MAVLINK_MSG_ID_GIMBAL_DEVICE_ATTITUDE_STATUS),
+                         ("GIMBAL_MANAGER_STATUS", M.MAVLINK_MSG_ID_GIMBAL_MANAGER_STATUS)):
+        client.request(msg_id)
+        client.ack(M.MAV_CMD_REQUEST_MESSAGE, kind)
+        status = client.wait(client.of_type(kind), kind)            # (sent after the setpoint was handled)
+        assert status.flags & M.GIMBAL_DEVICE_FLAGS_YAW_LOCK, kind
+    pitchyaw(client, -20, 10, flags=flags)                           # yaw following the vehicle: no lock
+    client.request(M.MAVLINK_MSG_ID_GIMBAL_MANAGER_STATUS)
+    client.ack(M.MAV_CMD_REQUEST_MESSAGE)
+    assert not client.wait(client.of_type("GIMBAL_MANAGER_STATUS"), "status").flags & M.GIMBAL_DEVICE_FLAGS_YAW_LOCK
+
+
+def test_a_command_for_another_gimbal_device_is_answered_failed(device, controller):
+    _, client = device
+    handled(client)
+    seq, before = controller.target_seq, controller.counters.snapshot().get("mavlink_other_target", 0)
+    client.mav.command_long_send(1, 154, M.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW, 0, -20, 30, NAN, NAN, 0, 0, 155)
+    assert client.ack(M.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW, "device 155").result == M.MAV_RESULT_FAILED
+    assert controller.target_seq == seq
+    assert controller.counters.snapshot().get("mavlink_other_target", 0) == before + 1
+
+
+def test_delta_yaw_is_nan_once_the_vehicle_state_is_stale(device):
+    _, client = device
+
+    def vehicle():
+        client.mav.autopilot_state_for_gimbal_device_send(0, 0, 0, mavq(0, 0, 40), 0, 0, 0, 0, 0, NAN,
+                                                          M.ESTIMATOR_ATTITUDE, M.MAV_LANDED_STATE_IN_AIR)
+        time.sleep(0.05)
+    kind = "GIMBAL_DEVICE_ATTITUDE_STATUS"
+    fresh = client.wait(client.of_type(kind, lambda m: not math.isnan(m.delta_yaw)), "delta_yaw", each=vehicle)
+    assert math.degrees(fresh.delta_yaw) == pytest.approx(40.0, abs=0.01)
+    stale = client.wait(client.of_type(kind, lambda m: math.isnan(m.delta_yaw)), "NaN delta_yaw (stale)")
+    assert math.isnan(stale.delta_yaw_velocity) and not stale.flags & M.GIMBAL_DEVICE_FLAGS_ACCEPTS_YAW_IN_EARTH_FRAME
+    again = client.wait(client.of_type(kind, lambda m: not math.isnan(m.delta_yaw)), "delta_yaw again", each=vehicle)
+    assert math.degrees(again.delta_yaw) == pytest.approx(40.0, abs=0.01)
+
+
+def test_manual_control_maps_the_stick_to_the_rigs_range_and_rate(device, controller):
+    """GIMBAL_MANAGER_SET_MANUAL_CONTROL: -1..1 spans the camera gimbal's pitch -90..45 deg and yaw
+    -180..180 deg (0 straight ahead), and for rates its joints' 240 deg/s limit."""
+    _, client = device
+    manual = client.mav.gimbal_manager_set_manual_control_send
+    st = settle(controller, "pitch -0.5, yaw 0.25", each=lambda: manual(1, 154, 0, 0, -0.5, 0.25, NAN, NAN))
+    assert euler_deg(fr.mav_from_rig(st.q))[1:] == pytest.approx([-45.0, 45.0], abs=0.5)
+    st = settle(controller, "pitch 1 (NaN yaw kept)", each=lambda: manual(1, 154, 0, 0, 1.0, NAN, NAN, NAN))
+    assert euler_deg(fr.mav_from_rig(st.q))[1:] == pytest.approx([45.0, 45.0], abs=0.5)
+    st = until(controller, lambda st: st.mode == "rate", "a yaw rate of 0.5", each=lambda: manual(1, 154, 0, 0, NAN, NAN, 0.0, 0.5))
+    assert np.degrees(st.rate) == pytest.approx([0.0, 0.0, -120.0], abs=1e-6)     # + right is - z on the rig
+    settle(controller, "level", each=lambda: manual(1, 154, 0, 0, 0.0, 0.0, NAN, NAN))
+    handled(client)
+    seq, before = controller.target_seq, controller.counters.snapshot()
+    manual(1, 154, 0, 0, 1.5, 0.0, NAN, NAN)                          # past the stick
+    manual(1, 154, 0, 0, 0.5, NAN, NAN, 0.5)                          # an angle with a rate on the other axis
+    manual(1, 154, 0, 7, 0.5, 0.5, NAN, NAN)                          # gimbal device 7's
+    handled(client)
+    assert controller.target_seq == seq
+    grew = {k: controller.counters.snapshot().get(k, 0) - before.get(k, 0) for k in
+            ("mavlink_malformed", "mavlink_unsupported", "mavlink_other_target")}
+    assert grew == {"mavlink_malformed": 1, "mavlink_unsupported": 1, "mavlink_other_target": 1}
