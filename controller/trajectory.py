@@ -154,15 +154,16 @@ def validate_timed_quats(times, quats, who: str, min_samples: int = 1):
     if bad.any():
         i = int(np.argmax(bad))
         raise ValueError(f"{who}: quats[{i}] is not finite ({quats[i].tolist()})")
-    # scaled by each row's largest component first: the norm of a row past 1e154 overflowed to inf,
-    # which then read as a zero quaternion
-    scale = np.max(np.abs(quats), axis=1)
-    norms = np.linalg.norm(quats / np.where(scale > 0.0, scale, 1.0)[:, None], axis=1) * scale
+    with np.errstate(over="ignore"):
+        norms = np.linalg.norm(quats, axis=1)
+    big = ~np.isfinite(norms)
+    if big.any():  # a row past 1e154, whose norm overflowed (it then read as a zero quaternion): scaled first
+        quats = quats.copy()
+        quats[big] /= np.max(np.abs(quats[big]), axis=1, keepdims=True)
+        norms[big] = np.linalg.norm(quats[big], axis=1)
     bad = norms < 1e-9
     if bad.any():
         raise ValueError(f"{who}: quats[{int(np.argmax(bad))}] is zero, not a rotation")
-    quats = quats / scale[:, None]
-    norms = norms / scale
     step = np.diff(times)
     if np.any(step <= 0):
         i = int(np.argmax(step <= 0))

@@ -44,8 +44,12 @@ def check_quat(q, name: str) -> np.ndarray:
         raise ValueError(f"{name}: expected one quaternion of shape (4,) (w, x, y, z), got shape {q.shape}")
     if not np.all(np.isfinite(q)) or not np.any(q):
         raise ValueError(f"{name}: expected a finite non-zero quaternion, got {q.tolist()}")
-    q = q / np.max(np.abs(q))          # (the norm of 1e200 overflowed: it was refused as zero)
-    return q / float(np.linalg.norm(q))
+    with np.errstate(over="ignore", under="ignore"):
+        n = float(np.linalg.norm(q))
+    if not (1e-150 < n < np.inf):      # (the norm of 1e200 overflowed: it was refused as zero)
+        q = q / np.max(np.abs(q))
+        n = float(np.linalg.norm(q))
+    return q / n
 
 
 def _best_end(planner, start, target, solutions, jerk_limited):
