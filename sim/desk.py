@@ -36,7 +36,7 @@ import numpy as np
 
 from sim.clock import WallClock
 from sim.servo import BAUD_BPS, IdealPlant, Servo
-from sim.shell import linked, stop_on_signal
+from sim.shell import LinkError, linked, stop_on_signal
 
 __all__ = ["Desk", "DeskError", "FACTORY_ID", "FACTORY_BAUDRATE", "HELP", "make_desk", "add_desk_arguments",
            "desk_from_args", "serve_desk", "serve_commands"]
@@ -372,6 +372,9 @@ def serve_desk(args, rig_config, emulator_class) -> int:
         with linked(args.link, path):
             while not done.wait(0.2):
                 pass
+    except LinkError as exc:
+        print(f"sim.emulator: {exc}", file=sys.stderr)
+        return 2
     finally:
         desk.close()
         emulator.stop()

@@ -60,7 +60,7 @@ from sim.desk_bus import DeskBus
 from sim.faults import SPEC_SUMMARY, FaultInjector, FaultSpecError, install
 from sim.protocol1 import Parser1
 from sim.servo import IdealPlant, Plant, Servo
-from sim.shell import linked, stop_on_signal
+from sim.shell import LinkError, link_problem, linked, stop_on_signal
 
 __all__ = ["Emulator", "servos_from_config", "main"]
 
@@ -551,6 +551,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--link", default=None, metavar="PATH", help="also make PATH a symlink to the device")
     add_desk_arguments(parser)
     args = parser.parse_args(argv)
+    problem = link_problem(args.link)
+    if problem:
+        print(f"sim.emulator: {problem}", file=sys.stderr)
+        return 2
     rig = None
     if args.config is not None or not args.servo:
         if args.config is None:
@@ -595,12 +599,17 @@ def main(argv: list[str] | None = None) -> int:
     done = stop_on_signal()               # before the path is out: a quick SIGTERM still ends cleanly
     path = emulator.start()
     print(path, flush=True)
-    with linked(args.link, path):
-        while not done.wait(0.2):
-            if emulator.unplugged.is_set():
-                print(f"sim.emulator: {path} closed (unplug fault)", file=sys.stderr, flush=True)
-                break
-    emulator.stop()
+    try:
+        with linked(args.link, path):
+            while not done.wait(0.2):
+                if emulator.unplugged.is_set():
+                    print(f"sim.emulator: {path} closed (unplug fault)", file=sys.stderr, flush=True)
+                    break
+    except LinkError as exc:
+        print(f"sim.emulator: {exc}", file=sys.stderr)
+        return 2
+    finally:
+        emulator.stop()
     return 0
 
 
