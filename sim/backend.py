@@ -140,6 +140,12 @@ class _FrameSource:
         self.renderer.update_scene(self.data, camera=self.camera)
         return self.renderer.render().copy()
 
+    def close(self) -> None:
+        """Free the renderer: call it from the thread that made it (its GL context is that thread's)."""
+        if self.renderer is not None:
+            self.renderer.close()
+            self.renderer = None
+
 
 class SimBackend:
     """A running simulated rig; see the module docstring. ``sim_rig`` is the MuJoCo SimRig (None

@@ -94,16 +94,23 @@ class LiveView:
             self._stop.wait(1.0 / UPDATE_HZ)
 
     def _film(self) -> None:
-        while not self._stop.wait(1.0 / CAMERA_HZ):
-            if self.freeze.value or not self.page.server.get_clients():
-                continue
-            try:
-                frame = self.frames()
-            except Exception as exc:        # a renderer that fails says so once, and the page goes on
-                self.controls.message.content = f"**payload camera:** {exc}"
-                return
-            if frame is not None:
-                self.camera.image = frame
+        try:
+            while not self._stop.wait(1.0 / CAMERA_HZ):
+                if self.freeze.value or not self.page.server.get_clients():
+                    continue
+                try:
+                    frame = self.frames()
+                except Exception as exc:        # a renderer that fails says so once, and the page goes on
+                    self.controls.message.content = f"**payload camera:** {exc}"
+                    return
+                if frame is not None:
+                    self.camera.image = frame
+        finally:
+            # the frames' renderer is closed in this thread, which owns its GL context (freed at exit
+            # from another thread, it printed an EGL_BAD_ACCESS traceback at every end of serve --web)
+            close = getattr(self.frames, "close", None)
+            if callable(close):
+                close()
 
     def close(self) -> None:
         self._stop.set()

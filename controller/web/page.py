@@ -17,6 +17,8 @@ comes back on the same port, rebuilding the scene from the new server's state.
 """
 from __future__ import annotations
 
+import logging
+import sys
 import threading
 
 import numpy as np
@@ -25,7 +27,7 @@ from controller.web.draw import RigDrawing
 from controller.web.panels import Sample, StatusPanel
 from controller.web.scene import RigModel
 
-__all__ = ["RigPage", "parse_address", "check_free", "WebError", "DEFAULT_HOST", "DEFAULT_PORT"]
+__all__ = ["RigPage", "parse_address", "check_free", "quiet_server_logs", "WebError", "DEFAULT_HOST", "DEFAULT_PORT"]
 
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 8080
@@ -56,10 +58,9 @@ def parse_address(text: str, default_port: int = DEFAULT_PORT) -> tuple[str, int
 
 
 def check_free(host: str, port: int) -> None:
-    """WebError naming the address when nothing can listen on host:port (in use, not ours);
-    port 0 (any free port) always passes."""
-    if not port:
-        return
+    """WebError naming the address when nothing can listen on host:port (in use, not ours, a host
+    that is not one of this machine's); port 0 (any free port) checks the host alone (with a bad
+    host and port 0 the page's server retried for ever, the rig already open, deaf to Ctrl-C)."""
     import socket
 
     with socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET, socket.SOCK_STREAM) as s:
@@ -68,6 +69,40 @@ def check_free(host: str, port: int) -> None:
             s.bind((host, port))
         except OSError as exc:
             raise WebError(f"--web {host}:{port}: cannot listen there ({exc.strerror or exc})") from None
+
+
+class _OneLine(logging.Handler):
+    """A web server's log record as one line on stderr, its exception's type and text without the
+    traceback (a client's garbage message printed a traceback of viser's handler for each)."""
+
+    def emit(self, record) -> None:
+        try:
+            text = record.getMessage().splitlines()[0] if record.getMessage() else record.name
+            exc = record.exc_info[1] if record.exc_info else None
+            if exc is not None:
+                text += f": {type(exc).__name__}: {' '.join(str(exc).split())}"[:300]
+            sys.stderr.write(f"web page: {text}\n")
+        except Exception:                  # (a log line must never end the server)
+            pass
+
+
+_QUIET = []
+
+
+def quiet_server_logs() -> None:
+    """Once per process: what the page's server (viser, over websockets and asyncio) logs of a
+    misbehaving client is one line on stderr, never a traceback; and its console messages (a client
+    of another version refused) go to stderr, not into the command's output on stdout."""
+    if _QUIET:
+        return
+    _QUIET.append(True)
+    handler = _OneLine(logging.WARNING)
+    for name in ("websockets", "asyncio", "viser"):
+        log = logging.getLogger(name)
+        log.addHandler(handler)
+        log.propagate = False
+    import rich
+    rich.reconfigure(stderr=True)
 
 
 class RigPage:
@@ -83,6 +118,7 @@ class RigPage:
         self.cfg = cfg
         self.model = RigModel.from_config(cfg)
         check_free(host, port)
+        quiet_server_logs()
         with contextlib.redirect_stdout(sys.stderr):      # viser's banner: stdout is the command's output
             self.server = viser.ViserServer(host=host, port=port, label=title or cfg.name, verbose=False)
         self.host, self.port = host, int(self.server.get_port())
