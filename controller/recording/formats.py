@@ -6,6 +6,8 @@ and to read any back.
 """
 from __future__ import annotations
 
+import os
+import stat
 from pathlib import Path
 
 from controller.recording.base import RecordingError, TickRecorder
@@ -41,6 +43,10 @@ def read_recording(path) -> dict:
     """A recording (CSV or MCAP, told apart by the file's first bytes) as {column: array}:
     floats for numbers, strings for ``phase`` and ``departure`` (controller.recording.base).
     RecordingError naming the file when it is not a recording; OSError when it cannot be read."""
+    if not stat.S_ISREG(os.stat(path).st_mode):
+        # (a FIFO was read twice, its data used up by the first look: "not a recording"; without a
+        # writer it blocked for ever)
+        raise RecordingError(f"{path}: not a regular file (a FIFO, a device or a folder); a recording is a file")
     with open(path, "rb") as f:
         head = f.read(len(MCAP_MAGIC))
     if head == MCAP_MAGIC:

@@ -87,9 +87,11 @@ class StatusPanel:
             line += " · " + html.escape("; ".join(s.notes))
         self.state.content = line
         self.margin.content = self._margin_html(s.margin_deg)
-        for slider, angle in zip(self.joints, np.degrees(s.theta)):
+        with np.errstate(over="ignore", invalid="ignore"):    # (a recorded 1e308 rad is shown as not finite)
+            degrees = np.degrees(s.theta)
+        for slider, angle in zip(self.joints, degrees):
             if math.isfinite(angle):
-                slider.value = float(np.clip(round(angle, 1), slider.min, slider.max))
+                slider.value = float(np.clip(round(float(angle), 1), slider.min, slider.max))
         self.remember(s.t, s.error_deg)
         while self._t and self._t[0] < s.t - ERROR_WINDOW_S:
             self._t.popleft()

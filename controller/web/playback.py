@@ -8,6 +8,7 @@ slider.
 """
 from __future__ import annotations
 
+import math
 import threading
 import time
 from pathlib import Path
@@ -52,7 +53,13 @@ def check_recording_joints(columns: dict, cfg, path) -> Recording:
         notes.append(f"{path}: {int((~finite).sum())} row(s) whose t_s is not finite left out")
         columns = {c: np.asarray(v)[finite] for c, v in columns.items()}
         t = t[finite]
-    step = np.diff(t)
+    with np.errstate(over="ignore", invalid="ignore"):
+        step = np.diff(t)
+        span = float(t[-1] - t[0])
+    if not math.isfinite(span):
+        # (t_s from -1e308 to 1e308 gave a page with an endless slider, "duration_s": Infinity,
+        # which is not JSON, and numpy's overflow warnings)
+        raise ValueError(f"{path}: t_s is not a finite span of seconds ({t[0]:g} .. {t[-1]:g}); cannot play it back")
     if np.any(step < 0):
         k = int(np.argmax(step < 0))
         raise ValueError(f"{path}: t_s does not increase (it goes back from {t[k]:g} s to {t[k + 1]:g} s "
