@@ -5,6 +5,18 @@ server and the MAVLink gimbal make, so the page gets the same validation, clampi
 
     controls = ControlPanel(page, controller)      # page: controller.web.page.RigPage
     controls.follow(status)                        # keep the gizmo on the payload and the target
+
+The rate pad is a dead man's handle held by the page that moved it (its "owner"). A rate target
+expires after ``control.command_timeout_s`` without a refresh, and the pad refreshes it only on
+that page's behalf: every RATE_REFRESH_S the server asks the owner's browser a question (a
+localStorage read, viser's public round trip; the page answers it from its render loop) and
+re-sends the rate only once the answer is back, within command_timeout_s. So a page that hangs,
+loses its network or closes stops refreshing, and its rate expires as any other rate command
+does; a page that leaves also stops the rig at once, whoever else is watching. The pad gives way
+to every other target: when the controller's latest target (``RigController.target_seq``) is no
+longer the pad's own rate (a stop, home, retract, point or rate from JSON lines, MAVLink, Python
+or this page's other controls), the pad stops refreshing and its sliders are set back to 0, so
+the page shows what the rig does; it turns the rig again only when a page moves a slider again.
 """
 from __future__ import annotations
 
@@ -14,16 +26,18 @@ import time
 
 import numpy as np
 
-__all__ = ["ControlPanel", "RATE_REFRESH_S", "GIZMO_HOLD_S", "RATE_MAX_DPS"]
+__all__ = ["ControlPanel", "RATE_REFRESH_S", "GIZMO_HOLD_S", "RATE_MAX_DPS", "HEARTBEAT_KEY"]
 
-RATE_REFRESH_S = 0.2      # the rate pad repeats its command this often (a rate expires after 0.5 s)
+RATE_REFRESH_S = 0.2      # the rate pad asks its page and repeats its command this often [s]
 GIZMO_HOLD_S = 0.6        # after a drag, the gizmo is left where the user put it this long [s]
 RATE_MAX_DPS = 90.0       # the rate pad's range [deg/s]
+HEARTBEAT_KEY = "gimbal-rate-pad"   # the localStorage key the pad asks its page for (any answer will do)
 
 
 class ControlPanel:
-    """The controls of `page` (a RigPage) wired to `controller` (point, rate, home, stop). Each
-    command's outcome (or its one-line error) is shown in the panel; nothing raises into viser."""
+    """The controls of `page` (a RigPage) wired to `controller` (point, rate, home, stop,
+    target_seq). Each command's outcome (or its one-line error) is shown in the panel; nothing
+    raises into viser."""
 
     def __init__(self, page, controller):
         self.page = page
@@ -50,21 +64,29 @@ class ControlPanel:
         self.stop_button = gui.add_button("Stop", color="red")
         self.stop_button.on_click(lambda _: self._stop())
         self.message = gui.add_markdown("")
-        self._rate_active = False
+        cfg = getattr(controller, "config", None)
+        self.timeout_s = float(getattr(cfg, "command_timeout_s", 0.5))   # a rate's life without a refresh [s]
+        self._lock = threading.RLock()
+        self._owner = None          # the ClientHandle of the page whose rate the pad holds, or None
+        self._seq = 0               # the controller's sequence number of the pad's last rate target
+        self._wake = threading.Event()
         self._closed = threading.Event()
-        self._thread = threading.Thread(target=self._refresh_rate, name="gimbal-web-rate", daemon=True)
+        for slider in self.rates:
+            slider.on_update(self._rate_moved)
+        self._thread = threading.Thread(target=self._keep_rate, name="gimbal-web-rate", daemon=True)
         self._thread.start()
-        page.server.on_client_disconnect(lambda _: self._client_left())
+        page.server.on_client_disconnect(self._client_left)
 
     # ---- commands ------------------------------------------------------------------------------
-    def _run(self, what: str, call) -> bool:
+    def _run(self, what: str, call):
+        """call() (a controller command); its result, or None after saying its error in the panel."""
         try:
-            call()
+            result = call()
         except Exception as exc:            # ValueError (bad target), RigFault, TimeoutError: say it, never raise
             self.message.content = f"**{what}:** {' '.join(str(exc).split()) or type(exc).__name__}"
-            return False
+            return None
         self.message.content = f"{what}: sent"
-        return True
+        return result
 
     def _dragged(self) -> None:
         self._dragged_at = time.monotonic()
@@ -72,24 +94,97 @@ class ControlPanel:
         self._run("gizmo", lambda: self.controller.point(quat=q))
 
     def _stop(self) -> None:
-        self._rate_active = False
-        for slider in self.rates:
-            slider.value = 0.0
-        self._run("stop", self.controller.stop)
+        with self._lock:
+            self._release()
+            self._run("stop", self.controller.stop)
 
-    def _client_left(self) -> None:
-        """A page that goes away must not leave the rig turning: the rate pad stops with it."""
-        if self._rate_active and not self.page.server.get_clients():
-            self._stop()
+    # ---- the rate pad --------------------------------------------------------------------------
+    def _omega(self) -> np.ndarray:
+        return np.array([s.value for s in self.rates], dtype=float)
 
-    def _refresh_rate(self) -> None:
-        while not self._closed.wait(RATE_REFRESH_S):
-            omega = np.array([s.value for s in self.rates], dtype=float)
-            if np.any(omega != 0.0):
-                self._rate_active = self._run("rate", lambda: self.controller.rate(omega, degrees=True))
-            elif self._rate_active:
-                self._rate_active = False
-                self._run("rate 0: stop", self.controller.stop)
+    def _rate_moved(self, event) -> None:
+        """A page moved a slider: that page now holds the pad; the rate is sent at once."""
+        if event.client is None:            # the server's own assignment (a reset to 0): not a request
+            return
+        with self._lock:
+            omega = self._omega()
+            if not np.any(omega != 0.0):
+                if self._owner is not None:
+                    self._release(stop="rate 0: stop")
+                return
+            self._owner = event.client
+            seq = self._run("rate", lambda: self.controller.rate(omega, degrees=True))
+            if seq is None:                 # refused (bad value, fault): nothing to keep up
+                self._owner = None
+                return
+            self._seq = seq
+        self._wake.set()
+
+    def _release(self, stop: str | None = None, note: str | None = None) -> None:
+        """The pad lets go: no owner, sliders at 0; with `stop`, stop the rig if its latest target
+        is still the pad's rate (never over another source's target)."""
+        with self._lock:
+            owned, self._owner = self._owner is not None, None
+            for slider in self.rates:
+                slider.value = 0.0
+            if owned and stop and self.controller.target_seq == self._seq:
+                self._run(stop, self.controller.stop)
+            if note:
+                self.message.content = note
+
+    def _client_left(self, client) -> None:
+        """A page that goes away must not leave the rig turning: when the pad's own page leaves,
+        the rate stops, whoever else is watching."""
+        with self._lock:
+            if self._owner is not None and self._owner.client_id == client.client_id:
+                self._release(stop="rate pad: its page left; stop")
+
+    def _answers(self, client) -> str:
+        """Whether `client`'s page answers a round trip within command_timeout_s: "yes", "silent"
+        (connected, but no answer: hung, or its network lost) or "gone"."""
+        try:
+            client.local_storage.get_item(HEARTBEAT_KEY, timeout=self.timeout_s)
+            return "yes"
+        except TimeoutError:
+            return "silent"
+        except RuntimeError:                # gone, or it answered that localStorage is blocked (alive)
+            return "yes" if client.client_id in self.page.server.get_clients() else "gone"
+        except Exception:                   # the server is stopping: nobody to answer
+            return "gone"
+
+    def _keep_rate(self) -> None:
+        """Refresh the pad's rate while its page answers and the rate is still the latest target."""
+        while not self._closed.is_set():
+            with self._lock:
+                owner = self._owner
+            if owner is None:
+                self._wake.wait(RATE_REFRESH_S)
+                self._wake.clear()
+                continue
+            asked = time.monotonic()
+            answer = self._answers(owner)
+            with self._lock:
+                if self._closed.is_set() or self._owner is not owner:
+                    continue                # let go (or taken by another page) meanwhile
+                if self.controller.target_seq != self._seq:
+                    self._release(note="rate pad: another command took over; set to 0")
+                    continue
+                if answer == "silent":     # its last refresh is older than command_timeout_s: expired
+                    self._release(note="rate pad: its page stopped answering; the rate expired")
+                    continue
+                if answer == "gone":
+                    self._release(stop="rate pad: its page left; stop")
+                    continue
+                seq = self._run("rate", lambda: self.controller.rate(self._omega(), degrees=True))
+                if seq is None:
+                    self._release()
+                    continue
+                if seq != self._seq + 1:    # another target landed between the check and this refresh
+                    self._seq = seq
+                    self._release(stop="rate pad: another command took over; stop")
+                    continue
+                self._seq = seq
+            self._closed.wait(max(0.0, asked + RATE_REFRESH_S - time.monotonic()))
 
     # ---- following the rig ---------------------------------------------------------------------
     def follow(self, theta, target_q) -> None:
@@ -101,4 +196,5 @@ class ControlPanel:
 
     def close(self) -> None:
         self._closed.set()
-        self._thread.join(timeout=2.0)
+        self._wake.set()
+        self._thread.join(timeout=2.0 + self.timeout_s)
