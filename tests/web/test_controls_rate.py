@@ -6,7 +6,6 @@ page stays; and a page that holds a slider keeps the rig turning. Seen through t
 status (or the Python RigController's), the same controller calls."""
 from __future__ import annotations
 
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -14,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from .conftest import CONNECTED, open_page
-from .test_live_page import JsonClient, _freeze, _slider_box
+from .test_live_page import _freeze, _slider_box, serve_page
 
 ROOT = Path(__file__).resolve().parents[2]
 GIMBAL = str(Path(sys.executable).with_name("gimbal"))
@@ -26,26 +25,7 @@ HOLD_S = 2.0                       # ten of the pad's refresh periods, four rate
 @pytest.fixture(scope="module")
 def served():
     """`gimbal --port sim --clock wall serve --listen 127.0.0.1:0 --web 0`: (page url, JSON-lines client)."""
-    proc = subprocess.Popen([GIMBAL, "--port", "sim", "--clock", "wall", "serve", "--listen", "127.0.0.1:0",
-                             "--web", "0"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        lines = {}
-        while len(lines) < 2:
-            line = proc.stdout.readline()
-            assert line, f"gimbal serve ended: {proc.stderr.read()}"
-            kind, _, value = line.strip().partition(" ")
-            lines[kind] = value
-        host, port = lines["listen"].rsplit(":", 1)
-        assert host == "127.0.0.1" and lines["web"].startswith("http://127.0.0.1:")
-        client = JsonClient(host, int(port))
-        yield lines["web"], client
-        client.close()
-        proc.send_signal(2)
-        assert proc.wait(timeout=60) == 130
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
+    yield from serve_page("--port", "sim", "--clock", "wall")
 
 
 def _until(status, check, what: str) -> dict:

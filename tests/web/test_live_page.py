@@ -57,7 +57,13 @@ class JsonClient:
 @pytest.fixture(scope="module")
 def served():
     """`gimbal serve --listen 127.0.0.1:0 --web 0` on the simulated camera gimbal (wall clock)."""
-    proc = subprocess.Popen([GIMBAL, "serve", "--listen", "127.0.0.1:0", "--web", "0"], cwd=ROOT,
+    yield from serve_page()
+
+
+def serve_page(*options):
+    """Run `gimbal [OPTIONS] serve --listen 127.0.0.1:0 --web 0`: yields (page url, JSONLines
+    client), then ends it with Ctrl-C (exit 130)."""
+    proc = subprocess.Popen([GIMBAL, *options, "serve", "--listen", "127.0.0.1:0", "--web", "0"], cwd=ROOT,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         lines = {}
