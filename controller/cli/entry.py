@@ -4,6 +4,7 @@ Ctrl-C throughout (before a run it ends the command in one line, during one the 
 it once killed the command outright while it loaded or planned); after the first, the next ones
 are ignored until the command has written what it must (OneInterrupt)."""
 import atexit
+import contextlib
 import json
 import os
 import signal
@@ -12,7 +13,9 @@ import threading
 
 from controller.cli.output import EXIT_INTERRUPTED, PROG, wants_json
 
-__all__ = ["main", "OneInterrupt"]
+__all__ = ["main", "OneInterrupt", "command_signals", "REDELIVER_S"]
+
+REDELIVER_S = 0.01   # [s] after a KeyboardInterrupt lost in a finalizer, when it is delivered again
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -22,13 +25,10 @@ def main(argv: list[str] | None = None) -> int:
     with that status, and in Python's last steps of shutdown is ignored (either once killed it
     with the signal: its status was lost)."""
     main_thread = threading.current_thread() is threading.main_thread()
-    old = {}
-    if main_thread:
-        latch = OneInterrupt()
-        old = {signum: signal.signal(signum, latch) for signum in (signal.SIGINT, signal.SIGTERM)}
     status = EXIT_INTERRUPTED
     try:
-        status = _run(argv)
+        with command_signals(restore=argv is not None):
+            status = _run(argv)
         return status
     finally:
         if main_thread and argv is None:
@@ -44,7 +44,25 @@ def main(argv: list[str] | None = None) -> int:
             # Python's own shutdown, after the exit functions, sets a signal with a handler of ours
             # back to the default (killed by it): from the exit functions on, they are ignored
             atexit.register(_ignore_signals)
-        else:
+
+
+@contextlib.contextmanager
+def command_signals(restore: bool = True):
+    """While a command runs (main thread only): SIGINT and SIGTERM go to a OneInterrupt, and a
+    KeyboardInterrupt lost in a finalizer is delivered again (_redeliver_lost_interrupts). With
+    `restore`, the old handlers come back after (the console script leaves its own in place)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    latch = OneInterrupt()
+    old = {signum: signal.signal(signum, latch) for signum in (signal.SIGINT, signal.SIGTERM)}
+    old_hook = sys.unraisablehook
+    sys.unraisablehook = _redeliver_lost_interrupts(old_hook)
+    try:
+        yield latch
+    finally:
+        sys.unraisablehook = old_hook
+        if restore:
             for signum, handler in old.items():
                 signal.signal(signum, handler)
 
@@ -67,6 +85,27 @@ class OneInterrupt:
 
     def hold(self) -> None:
         self.held = True
+
+
+def _redeliver_lost_interrupts(previous):
+    """A sys.unraisablehook: a KeyboardInterrupt that a signal raised inside a finalizer (a __del__,
+    a weakref callback run by the garbage collector) is lost there, Python only printing it; this
+    one delivers it again, once out of the finalizer (a SIGTERM while planning was lost so, the plan
+    went on to exit 0, and its 'Exception ignored ... Traceback' reached stderr). Anything else goes
+    to `previous`."""
+    def hook(unraisable):
+        if not isinstance(unraisable.exc_value, KeyboardInterrupt):
+            previous(unraisable)
+            return
+        handler = signal.getsignal(signal.SIGINT)
+        if isinstance(handler, OneInterrupt):
+            handler.held = False             # not delivered: the next one is this one again
+        # sent from another thread a moment later: sent from here, its handler ran inside this hook
+        # and was lost again; should it land in a finalizer again, this hook sends it once more
+        timer = threading.Timer(REDELIVER_S, os.kill, (os.getpid(), signal.SIGINT))
+        timer.daemon = True
+        timer.start()
+    return hook
 
 
 def _ignore_signals() -> None:

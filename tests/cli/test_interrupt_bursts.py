@@ -69,3 +69,25 @@ def test_a_replay_stopped_by_a_burst_of_signals_keeps_its_figures_and_outputs(sh
     data = read_recording(rec)
     assert len(data["t_s"]) == s["ticks"] >= 200 and s["stop_ticks"] > 0     # every tick, the stop's too
     assert "stop" in set(data["phase"])
+
+
+def test_an_interrupt_lost_in_a_finalizer_is_delivered_again(capsys):
+    # (a SIGTERM while planning was raised inside a WeakSet's garbage-collection callback, where
+    # Python only prints it: the plan went on to exit 0, with 'Exception ignored ... Traceback')
+    from controller.cli.entry import command_signals
+
+    class Collected:
+        def __del__(self):
+            os.kill(os.getpid(), signal.SIGTERM)         # arrives while the finalizer runs
+            time.sleep(0.01)
+
+    before = signal.getsignal(signal.SIGTERM)
+    with pytest.raises(KeyboardInterrupt):
+        with command_signals():
+            obj = Collected()
+            del obj                                      # the finalizer runs here, and loses it
+            deadline = time.monotonic() + 60             # (generous: it comes within milliseconds)
+            while time.monotonic() < deadline:           # where it is delivered again
+                pass
+    assert "Exception ignored" not in capsys.readouterr().err
+    assert signal.getsignal(signal.SIGTERM) is before
