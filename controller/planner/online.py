@@ -33,6 +33,7 @@ from controller.kinematics import UnreachableError
 from controller.planner.clamp import TargetClamp
 from controller.planner.endpoints import POSITION_TOL, End, choose_end, overshoot
 from controller.planner.joint_trajectory import JointTrajectory
+from controller.planner.move import check_quat
 from controller.planner.pose import Pose
 from controller.planner.profiles import PLAN_FRACTION, Profiles, Segments, brake_distance, extrema
 from controller.planner.rates import EXACT, MAX_PAYLOAD_RATE, ROLL_LIMITED, joint_rates
@@ -433,17 +434,9 @@ def _check_state(state, limits=None, names=("joint 1", "joint 2", "joint 3")):
 
 
 def _check_quat(q, name: str) -> tuple:
-    try:
-        a = np.asarray(q, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name}: expected a quaternion (w, x, y, z), got {q!r}") from None
-    if a.shape != (4,):
-        raise ValueError(f"{name}: expected one quaternion of shape (4,) (w, x, y, z), got shape {a.shape}")
-    v = a.tolist()
-    n = math.sqrt(sum(c * c for c in v))
-    if not (math.isfinite(n) and n > 1e-12):
-        raise ValueError(f"{name}: expected a finite non-zero quaternion, got {v}")
-    return tuple(c / n for c in v)
+    """planner.move.check_quat's unit quaternion as a tuple (one check for every plan: this copy
+    refused 1e200, whose norm overflowed, where Planner.move took it)."""
+    return tuple(check_quat(q, name).tolist())
 
 
 # --- Planner.retarget ----------------------------------------------------------------------------------

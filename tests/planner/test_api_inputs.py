@@ -110,3 +110,11 @@ def test_malformed_arguments_are_named():
         PLANNER.move(np.zeros(3), "abc")
     with pytest.raises(ValueError, match=r"start_theta: expected three joint angles"):
         PLANNER.move("abc", TARGET)
+
+
+def test_retarget_takes_a_target_quaternion_at_any_scale_as_move_does():
+    # (the online planner's own check refused 1e200, whose norm overflowed, where move took it)
+    state = ([0.5, 0.2, 0.3], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0])
+    ref, _ = PLANNER.retarget(state, TARGET)
+    traj, _ = PLANNER.retarget(state, 1e200 * TARGET)
+    assert np.array_equal(traj.t, ref.t) and np.allclose(traj.theta, ref.theta, atol=1e-12)
