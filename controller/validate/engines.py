@@ -18,7 +18,12 @@ from __future__ import annotations
 import contextlib
 import importlib.util
 import os
+import shlex
+import shutil
 import signal
+import subprocess
+import sys
+import tempfile
 import threading
 import time
 import uuid
@@ -86,6 +91,7 @@ class DaskEngine:
         # Ctrl-C the workers are killed before closing (a nanny otherwise waits 4 s for a busy one).
         self._pids = list(client.run(os.getpid).values()) if cluster is not None else []
         self._cut_short = False
+        self._launcher = None               # the _QuietLauncher its workers were started with
         client.run(warm_up)               # each worker's imports now, not in its first case
 
     @property
@@ -183,6 +189,9 @@ class DaskEngine:
             if self.cluster is not None:
                 with contextlib.suppress(Exception):
                     self.cluster.close()
+            if self._launcher is not None:
+                self._launcher.close()
+                self._launcher = None
         finally:
             for n, handler in old.items():
                 signal.signal(n, handler)
@@ -237,27 +246,148 @@ class _Borrowed(DaskEngine):
         pass
 
 
+class _QuietLauncher:
+    """Worker processes started through a launcher that ignores SIGINT before it runs Python
+    (multiprocessing's executable, for as long as the cluster is open): the terminal's Ctrl-C
+    reaches the whole process group, and it is this process that cancels the cases and closes the
+    workers. (This process ignored SIGINT while the cluster started instead, for the workers to
+    inherit it: a Ctrl-C then was lost, and the run went on to its end; and a worker a nanny
+    restarted later took the next Ctrl-C itself.) `available()`: one, or None where a launcher
+    cannot run (a temporary folder that does not allow programs)."""
+
+    def __init__(self):
+        from multiprocessing import spawn
+
+        self.folder = tempfile.mkdtemp(prefix="gimbal-workers-")
+        self.path = os.path.join(self.folder, "python")
+        with open(self.path, "w") as f:
+            f.write(f"#!/bin/sh\ntrap '' INT\nexec {shlex.quote(sys.executable)} \"$@\"\n")
+        os.chmod(self.path, 0o700)
+        self.previous = spawn.get_executable()
+
+    @classmethod
+    def available(cls):
+        try:
+            launcher = cls()
+        except OSError:
+            return None
+        try:
+            subprocess.run([launcher.path, "-c", "pass"], check=True, capture_output=True, timeout=60)
+        except (OSError, subprocess.SubprocessError):
+            launcher.close()
+            return None
+        return launcher
+
+    def install(self) -> None:
+        """Start every spawned process through the launcher from now on, until close()."""
+        from multiprocessing import spawn
+
+        spawn.set_executable(self.path)
+
+    def close(self) -> None:
+        from multiprocessing import spawn
+
+        if spawn.get_executable() == self.path:
+            spawn.set_executable(self.previous)
+        shutil.rmtree(self.folder, ignore_errors=True)
+
+
+class _HeldSignals:
+    """Ctrl-C and SIGTERM (main thread) recorded, not raised, while a cluster starts (a
+    KeyboardInterrupt must not be raised inside Dask's code here; see DaskEngine.run): `signum`, the
+    first one, is delivered again by `deliver()` once the handlers are back."""
+
+    def __init__(self):
+        self.signum = None
+        main = threading.current_thread() is threading.main_thread()
+        self.old = {}
+        for n in (signal.SIGINT, signal.SIGTERM) if main else ():
+            if signal.getsignal(n) is not signal.SIG_IGN:          # (one ignored stays ignored)
+                self.old[n] = signal.signal(n, self._record)
+
+    def _record(self, signum, frame):
+        if self.signum is None:
+            self.signum = signum
+
+    def restore(self) -> None:
+        for n, handler in self.old.items():
+            signal.signal(n, handler)
+        self.old = {}
+
+    def deliver(self, engine) -> None:
+        """Raise the recorded signal now (through the handler it would have met); the engine is
+        closed when that raises."""
+        if self.signum is None:
+            return
+        try:
+            signal.raise_signal(self.signum)
+        except BaseException:
+            if engine is not None:
+                engine.close()
+            raise
+
+
 def _local_cluster(n: int, dashboard: bool) -> DaskEngine:
+    launcher = _QuietLauncher.available()
+    held = _HeldSignals()
+    try:
+        engine = _start_local_cluster(n, dashboard, launcher, held)
+    except BaseException:
+        if launcher is not None:
+            launcher.close()
+        raise
+    finally:
+        held.restore()
+    if engine is None and launcher is not None:
+        launcher.close()
+    held.deliver(engine)
+    if engine is None:                # a signal handler that did not raise: the start was given up
+        raise KeyboardInterrupt
+    return engine
+
+
+def _start_local_cluster(n: int, dashboard: bool, launcher, held) -> DaskEngine | None:
+    """The engine, or None when a signal held by `held` came before the workers had joined."""
     import dask
     from distributed import Client, LocalCluster
 
-    # Workers leave Ctrl-C to this process (which cancels the cases and closes them): they are
-    # started with SIGINT ignored, which a spawned Python keeps.
+    # Without a launcher, the workers inherit SIGINT ignored from this process while they start
+    # (a spawned Python keeps it).
     main = threading.current_thread() is threading.main_thread()
-    old = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
+    ignore = launcher is None and main
+    old = signal.signal(signal.SIGINT, signal.SIG_IGN) if ignore else None
+    config = {"distributed.scheduler.worker-saturation": 1.0,
+              "distributed.worker.multiprocessing-method": "spawn"}     # (the launcher starts spawned workers)
     try:
-        with dask.config.set({"distributed.scheduler.worker-saturation": 1.0}), warnings.catch_warnings():
+        with contextlib.ExitStack() as stack:
+            stack.enter_context(dask.config.set(config))
+            stack.enter_context(warnings.catch_warnings())
             warnings.simplefilter("ignore")          # "port in use, serving the dashboard on another"
+            if launcher is not None:
+                launcher.install()
             cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
                                    dashboard_address="127.0.0.1:8787" if dashboard else "127.0.0.1:0",
                                    silence_logs=50, scheduler_kwargs={"allowed_failures": MAX_TRIES - 1})
     finally:
-        if main:
+        if ignore:
             signal.signal(signal.SIGINT, old)
-    client = Client(cluster)
-    client.wait_for_workers(n)
-    name = f"{n} local worker processes" if not dashboard else f"Dask LocalCluster {cluster.scheduler_address}"
-    engine = DaskEngine(client, cluster, name=name)
+    try:
+        client = Client(cluster)
+        while held.signum is None:       # (a signal held while the workers start ends the wait)
+            with contextlib.suppress(TimeoutError):
+                client.wait_for_workers(n, timeout=10 * POLL_S)
+                break
+        if held.signum is not None:
+            client.close()
+            cluster.close()
+            return None
+        name = f"{n} local worker processes" if not dashboard else f"Dask LocalCluster {cluster.scheduler_address}"
+        engine = DaskEngine(client, cluster, name=name)
+    except BaseException:
+        with contextlib.suppress(Exception):
+            cluster.close()
+        raise
+    engine._launcher = launcher
     if dashboard and importlib.util.find_spec("bokeh") is not None:     # without bokeh it serves no page
         engine.dashboard = cluster.dashboard_link
     return engine
