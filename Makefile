@@ -21,8 +21,11 @@ venv: $(STAMP)
 demo: $(STAMP)
 	$(PY) -m controller.cli.demo
 
+# The suite in TEST_JOBS processes (pytest-xdist; CI has 2 cores). TEST_JOBS=0 runs it in this one.
+TEST_JOBS ?= 2
+
 test: $(STAMP)
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n $(TEST_JOBS)
 
 # The README's browser screenshot (docs/browser.png), taken by the page test itself.
 screenshot: $(STAMP)
