@@ -27,7 +27,7 @@ import numpy as np
 
 from controller.bringup.errors import BringupFault, BringupRefused
 from controller.bringup.setup import DRIVE_MODE_NORMAL, position_limit_ticks
-from controller.dynamixel import BusError
+from controller.dynamixel import BusError, ServoError
 from controller.dynamixel.bus import OPERATING_MODES
 
 __all__ = ["ZeroPlan", "plan_zero", "check_servo_mode", "apply_zero", "measure_sign", "positive_direction",
@@ -128,7 +128,7 @@ def apply_zero(bus, joint, plan: ZeroPlan, done: list[str] | None = None) -> tup
     try:
         if plan.homing_new is not None:
             before = bus.read(sid, "Present Position", allow_alert=True)
-            _write_checked(bus, sid, "Homing Offset", plan.homing_new, done)
+            _write_checked(bus, joint, sid, "Homing Offset", plan.homing_new, done)
             after = bus.read(sid, "Present Position", allow_alert=True)
             miss = after - before - (plan.homing_new - plan.homing_now)
             if joint.operating_mode == "position":
@@ -139,8 +139,8 @@ def apply_zero(bus, joint, plan: ZeroPlan, done: list[str] | None = None) -> tup
                                    "rig moving? Run calibrate again", tuple(done))
         limits = position_limit_ticks(_with_zero(joint, plan.zero_ticks))
         if limits is not None:
-            _write_checked(bus, sid, "Min Position Limit", limits[0], done)
-            _write_checked(bus, sid, "Max Position Limit", limits[1], done)
+            _write_checked(bus, joint, sid, "Min Position Limit", limits[0], done)
+            _write_checked(bus, joint, sid, "Max Position Limit", limits[1], done)
     except BusError as exc:
         raise BringupFault(f"joint {joint.name!r}: {exc}", tuple(done)) from None
     return limits
@@ -150,12 +150,23 @@ def _with_zero(joint, zero: int):
     return replace(joint, zero_ticks=int(zero))
 
 
-def _write_checked(bus, sid: int, item: str, value: int, done: list) -> None:
+def _write_checked(bus, joint, sid: int, item: str, value: int, done: list) -> None:
     if bus.read(sid, item, allow_alert=True) != value:
-        bus.write(sid, item, value)
-    got = bus.read(sid, item, allow_alert=True)
+        sent = (f"servo {sid} {item} = {value}",)
+        try:
+            bus.write(sid, item, value)
+        except ServoError:               # it answered, refusing: it holds the old value
+            raise
+        except BusError as exc:          # sent: the servo may hold it, though nothing confirmed it
+            raise BringupFault(f"joint {joint.name!r}: {exc}", tuple(done), sent) from None
+        try:
+            got = bus.read(sid, item, allow_alert=True)
+        except BusError as exc:
+            raise BringupFault(f"joint {joint.name!r}: {exc}", tuple(done), sent) from None
+    else:
+        got = bus.read(sid, item, allow_alert=True)
     if got != value:
-        raise BringupFault(f"servo {sid}: wrote {item} = {value}, it reads back {got}", tuple(done))
+        raise BringupFault(f"joint {joint.name!r}: servo {sid}: wrote {item} = {value}, it reads back {got}", tuple(done))
     done.append(f"servo {sid} {item} = {value}")
 
 

@@ -18,7 +18,7 @@ from pathlib import Path
 
 from controller.config import ConfigError, load_rig
 
-__all__ = ["LineChange", "ConfigEditError", "edit_joint_keys", "write_joint_keys", "check_writable"]
+__all__ = ["LineChange", "ConfigEditError", "edit_joint_keys", "check_editable", "write_joint_keys", "check_writable"]
 
 _JOINTS_HEADER = re.compile(r"^\s*\[\[\s*joints\s*\]\]\s*(#.*)?$")
 _ANY_HEADER = re.compile(r"^\s*\[")
@@ -120,6 +120,23 @@ def edit_joint_keys(text: str, changes: dict[int, dict[str, int]], source: str =
     return new_text, report
 
 
+def check_editable(text: str, keys: dict[int, tuple[str, ...]], source: str = "config") -> None:
+    """ConfigEditError (the one edit_joint_keys would raise) unless edit_joint_keys(``text``, ...)
+    can set each of ``keys`` {joint index: key names} of ``text`` to a new integer, whatever it
+    turns out to be: so that a command can refuse a config it could not edit before it measures
+    anything or touches a servo. Tried by an edit of each key to another value (not written)."""
+    try:
+        joints = tomllib.loads(text).get("joints")
+    except tomllib.TOMLDecodeError:
+        joints = None                 # edit_joint_keys names the TOML error
+    trial = {}
+    for k, names in keys.items():
+        table = joints[k] if isinstance(joints, list) and 0 <= k < len(joints) and isinstance(joints[k], dict) else {}
+        now = {key: table.get(key) for key in names}
+        trial[k] = {key: (v + 1 if isinstance(v, int) and not isinstance(v, bool) else 0) for key, v in now.items()}
+    edit_joint_keys(text, trial, source)
+
+
 def _changed_lines(edits) -> list[LineChange]:
     """Line numbers in the new text (inserted lines shift those after them)."""
     out = []
@@ -182,13 +199,19 @@ def check_writable(path) -> Path:
     return target
 
 
-def _replace(target: Path, text: str, mode: int) -> None:
-    """``target`` becomes ``text`` at once (a file beside it with ``mode``, then a rename)."""
+def _replace(target: Path, text: str, info: os.stat_result) -> None:
+    """``target`` becomes ``text`` at once (a file beside it with the mode, and where it can the
+    owner and group, of ``info``, then a rename): a config edited under sudo stays its owner's."""
     fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", dir=target.parent)
     try:
         with os.fdopen(fd, "w", encoding="utf-8", newline="") as f:
             f.write(text)
-        os.chmod(tmp, mode)
+        if (info.st_uid, info.st_gid) != (os.geteuid(), os.getegid()):
+            try:
+                os.chown(tmp, info.st_uid, info.st_gid)
+            except PermissionError:   # only root gives a file away: it is ours then, as any edit's
+                pass
+        os.chmod(tmp, info.st_mode & 0o7777)
         os.replace(tmp, target)
     except BaseException:
         try:
@@ -200,7 +223,7 @@ def _replace(target: Path, text: str, mode: int) -> None:
 
 def write_joint_keys(path, changes: dict[int, dict[str, int]]) -> list[LineChange]:
     """Make ``changes`` in the config file ``path`` in place (atomically: a file beside it, then a
-    rename; the file's mode is kept; a symlink is kept and the file it points to edited) and
+    rename; the file's mode, and where it can its owner and group, are kept; a symlink is kept and the file it points to edited) and
     check it with load_rig; the changed lines. On any failure the file is as it was, and
     ConfigEditError (or ConfigError) says why in one line naming the file."""
     path = Path(path)
@@ -215,15 +238,15 @@ def write_joint_keys(path, changes: dict[int, dict[str, int]]) -> list[LineChang
     if not report:
         return report
     try:
-        mode = target.stat().st_mode & 0o7777
-        _replace(target, new_text, mode)
+        info = target.stat()
+        _replace(target, new_text, info)
     except OSError as exc:
         raise ConfigEditError(f"{path}: cannot write ({exc.strerror or exc}); the file is unchanged") from None
     try:
         load_rig(path)
     except ConfigError:
         try:
-            _replace(target, text, mode)
+            _replace(target, text, info)
         except OSError as exc:
             raise ConfigEditError(f"{path}: the edited file does not load, and putting it back failed "
                                   f"({exc.strerror or exc}): restore it by hand") from None

@@ -16,10 +16,14 @@ class BringupRefused(BringupError, ValueError):
 
 class BringupFault(BringupError, RuntimeError):
     """A step failed part way (a write that does not read back, a servo that stopped answering,
-    no servo to set up); ``done`` lists what had been written and verified before."""
+    no servo to set up); ``done`` lists what had been written and verified before, ``unconfirmed``
+    what was sent but not confirmed (the bus failed before its read-back: the servo may hold it)."""
 
-    def __init__(self, message: str, done: tuple[str, ...] = ()) -> None:
+    def __init__(self, message: str, done: tuple[str, ...] = (), unconfirmed: tuple[str, ...] = ()) -> None:
         self.done = tuple(done)
+        self.unconfirmed = tuple(unconfirmed)
+        if unconfirmed:
+            message = f"{message} (sent but not confirmed, so the servo may hold it: {', '.join(unconfirmed)})"
         if done:
             message = f"{message} (written and verified before: {', '.join(done)})"
         super().__init__(message)

@@ -14,6 +14,7 @@ reported as skipped, as is any speed the port itself refuses.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass, field
 from typing import Callable, Iterable
 
@@ -79,9 +80,12 @@ def parse_bauds(text: str) -> tuple[int, ...]:
             scale = 1000 if word[-1] in "kK" else 1_000_000
             word = word[:-1]
         try:
-            value = int(round(float(word) * scale))
+            number = float(word) * scale
         except ValueError:
-            raise ValueError(f"--bauds: {word!r} is not a number of bit/s") from None
+            number = math.nan
+        if not math.isfinite(number):     # "fast", "nan", and "inf" or "1e400" (no int of them)
+            raise ValueError(f"--bauds: {word!r} is not a number of bit/s")
+        value = int(round(number))
         if value not in DYNAMIXEL_BAUDRATES:
             raise ValueError(f"--bauds: {value} is not a Dynamixel baud rate "
                              f"(one of {', '.join(map(str, DYNAMIXEL_BAUDRATES))})")

@@ -3,8 +3,9 @@ Mode, Position Limits, Return Delay Time and Status Return Level, every write re
 
 The servo is picked from a scan (controller.bringup.scan) of a bus that holds it alone, or with
 servos already set up for other joints (at their config id and the config's baud rate, of their
-model), which are left alone. It may be at any id and speed, and speak Protocol 1.0 (it is then
-switched to 2.0 first). Nothing is written when the choice is not clear or the servo is not the
+model), which are left alone. It may be at any id and speed, and speak Protocol 1.0 (it then takes
+the joint's ID and then Protocol Type 2 over 1.0 first: its 1.0 id may be none in 2.0, 253, or
+another servo's there). Nothing is written when the choice is not clear or the servo is not the
 config's model (BringupRefused).
 
 Order, chosen so a servo lost part way is still found by the next scan: Status Return Level
@@ -32,10 +33,11 @@ import numpy as np
 
 from controller.bringup.errors import BringupFault, BringupRefused
 from controller.bringup.scan import BAUD_REGISTER, FoundServo, ScanReport
-from controller.dynamixel import BusError, BusTimeout, model_by_name, read1, write1
-from controller.dynamixel.bus import OPERATING_MODES
+from controller.dynamixel import (BusError, BusTimeout, ServoError, decode_hardware_error, model_by_name, ping1,
+                                  read1, write1)
+from controller.dynamixel.bus import HARDWARE_ADVICE, OPERATING_MODES
 
-__all__ = ["JointSettings", "Step", "settings_for", "position_limit_ticks", "choose_servo", "setup_servo",
+__all__ = ["JointSettings", "Step", "settings_for", "position_limit_ticks", "unplaced", "choose_servo", "setup_servo",
            "RETURN_DELAY", "STATUS_RETURN_ALL", "DRIVE_MODE_NORMAL", "WAIT_AFTER_BAUD_S"]
 
 RETURN_DELAY = 0              # Return Delay Time [2 us units]: answer at once (Rig.enable sets the same)
@@ -106,6 +108,13 @@ def _where(s: FoundServo) -> str:
     return f"ID {s.id} at {s.baudrate} bit/s (Protocol {s.protocol}.0, {s.model_name})"
 
 
+def unplaced(report: ScanReport, cfg, joint) -> list[FoundServo]:
+    """The servos of ``report`` that could be ``joint``'s: all but those already set up for
+    another joint of ``cfg`` (at its config id and baud rate, Protocol 2.0, of its model)."""
+    others = [j for j in cfg.joints if j.name != joint.name]
+    return [s for s in report.servos if not any(_in_place(s, cfg, j) for j in others)]
+
+
 def choose_servo(report: ScanReport, cfg, joint) -> FoundServo:
     """The servo of ``report`` to set up as ``joint``: the one servo that is not already set up
     for another joint of ``cfg``. BringupRefused when replies collided or more than one could be
@@ -117,8 +126,8 @@ def choose_servo(report: ScanReport, cfg, joint) -> FoundServo:
                              f"two or more servos answer as {which} (new servos all ship as ID 1); connect "
                              f"{joint.name}'s servo alone, or with only servos already set up; nothing written")
     others = [j for j in cfg.joints if j.name != joint.name]
-    placed = [s for s in report.servos if any(_in_place(s, cfg, j) for j in others)]
-    candidates = [s for s in report.servos if s not in placed]
+    candidates = unplaced(report, cfg, joint)
+    placed = [s for s in report.servos if s not in candidates]
     if not candidates:
         besides = f" besides those set up for {', '.join(j.name for j in others if any(_in_place(s, cfg, j) for s in placed))}" if placed else ""
         raise BringupFault(f"joint {joint.name!r}: no servo answers{besides}: connect its {joint.servo_model} "
@@ -149,21 +158,47 @@ def _find_again(bus, servo_id: int):
     return None
 
 
-def _to_protocol2(bus, joint, found: FoundServo) -> None:
-    """A Protocol 1.0 servo: torque off and Protocol Type 2, over 1.0; then it answers 2.0."""
+def _to_protocol2(bus, joint, found: FoundServo, new_id: int, steps, done, say) -> int:
+    """A Protocol 1.0 servo: torque off, the joint's ID and then Protocol Type 2, over 1.0; then it
+    answers 2.0 at ``new_id`` (returned). The ID goes first: the servo's 1.0 id may not exist in
+    2.0 (253), or be another servo's there, and choose_servo checked ``new_id`` is free."""
     table = model_by_name(joint.servo_model)         # choose_servo checked the model
-    torque, kind = table.item("Torque Enable"), table.item("Protocol Type")
-    if read1(bus, found.id, torque.address, 1):
-        write1(bus, found.id, torque.address, 1, 0)
-        if read1(bus, found.id, torque.address, 1):
-            raise BringupFault(f"joint {joint.name!r}: servo {found.id} keeps torque on (Protocol 1.0)")
+    torque, kind, ident = table.item("Torque Enable"), table.item("Protocol Type"), table.item("ID")
+    sid = found.id
+    if read1(bus, sid, torque.address, 1):
+        write1(bus, sid, torque.address, 1, 0)
+        if read1(bus, sid, torque.address, 1):
+            raise BringupFault(f"joint {joint.name!r}: servo {sid} keeps torque on (Protocol 1.0)")
+    if sid != new_id:
+        try:
+            write1(bus, sid, ident.address, ident.size, new_id)
+        except BusTimeout:
+            pass                      # the reply may be lost as the change takes effect
+        if _find_again_1(bus, new_id) is None:
+            raise BringupFault(f"joint {joint.name!r}: wrote ID {new_id} to servo {sid} (Protocol 1.0) at "
+                               f"{found.baudrate} bit/s, and no Protocol 1.0 servo answers as {new_id}", tuple(done))
+        steps.append(Step("ID", sid, new_id, "over Protocol 1.0"))
+        done.append(f"ID {new_id}")
+        say(f"ID {sid} -> {new_id} (over Protocol 1.0)")
+        sid = new_id
     try:
-        write1(bus, found.id, kind.address, kind.size, PROTOCOL_TYPE_2)
+        write1(bus, sid, kind.address, kind.size, PROTOCOL_TYPE_2)
     except BusTimeout:
         pass                          # the reply may be lost as the change takes effect
-    if _find_again(bus, found.id) is None:
-        raise BringupFault(f"joint {joint.name!r}: wrote Protocol Type 2 to servo {found.id} (Protocol 1.0) at "
-                           f"{found.baudrate} bit/s, and it does not answer Protocol 2.0 pings")
+    if _find_again(bus, sid) is None:
+        raise BringupFault(f"joint {joint.name!r}: wrote Protocol Type 2 to servo {sid} (Protocol 1.0) at "
+                           f"{found.baudrate} bit/s, and it does not answer Protocol 2.0 pings", tuple(done))
+    return sid
+
+
+def _find_again_1(bus, servo_id: int):
+    """The model number of the Protocol 1.0 servo at ``servo_id`` after a change: a few pings."""
+    for _ in range(FIND_AGAIN_TRIES):
+        try:
+            return ping1(bus, servo_id)
+        except BusError:
+            time.sleep(WAIT_AFTER_BAUD_S)
+    return None
 
 
 def setup_servo(bus, cfg, joint, found: FoundServo, say=None) -> list[Step]:
@@ -180,20 +215,20 @@ def setup_servo(bus, cfg, joint, found: FoundServo, say=None) -> list[Step]:
     try:
         bus.set_baudrate(found.baudrate)
         if found.protocol == 1:
-            _to_protocol2(bus, joint, found)
+            sid = _to_protocol2(bus, joint, found, target.servo_id, steps, done, say)
             steps.append(Step("Protocol Type", 1, 2, "Protocol 1.0 -> 2.0"))
             done.append("Protocol Type 2")
             say("Protocol Type 1 -> 2 (Protocol 2.0 from now on)")
         bus.expect_model(sid, joint.servo_model)
-        _status_return_level(bus, sid, steps, say)
+        _status_return_level(bus, joint, sid, steps, say)
         was_on = bool(bus.read(sid, "Torque Enable", allow_alert=True))
         if was_on:
-            _ensure(bus, sid, "Torque Enable", 0, steps, done, say, "off while EEPROM is written")
+            _ensure(bus, joint, sid, "Torque Enable", 0, steps, done, say, "off while EEPROM is written")
         for item, value in target.items():
-            _ensure(bus, sid, item, value, steps, done, say, _note(item, value))
+            _ensure(bus, joint, sid, item, value, steps, done, say, _note(item, value))
         if sid != target.servo_id:
             sid = _change_id(bus, joint, sid, target.servo_id, steps, done, say)
-        else:
+        elif sid == found.id:
             say(f"ID {sid}, as it was")
         if found.baudrate != target.baudrate:
             _change_baud(bus, joint, sid, found.baudrate, target.baudrate, steps, done, say)
@@ -203,6 +238,7 @@ def setup_servo(bus, cfg, joint, found: FoundServo, say=None) -> list[Step]:
             got = bus.read(sid, item, allow_alert=True)
             if got != value:
                 raise BringupFault(f"joint {joint.name!r}: servo {sid}: {item} reads {got}, expected {value}", tuple(done))
+        _hardware_errors(bus, sid, say)
         return steps
     except BusError as exc:
         raise BringupFault(f"joint {joint.name!r}: {exc}; run setup again (it finds the servo wherever it is now)",
@@ -222,13 +258,22 @@ def _note(item: str, value: int) -> str:
     return ""
 
 
-def _ensure(bus, sid, item, value, steps, done, say, note="") -> None:
-    before = bus.read(sid, item, allow_alert=True)
+def _ensure(bus, joint, sid, item, value, steps, done, say, note="") -> None:
+    before = after = bus.read(sid, item, allow_alert=True)
     if before != value:
-        bus.write(sid, item, value)
-    after = bus.read(sid, item, allow_alert=True)
+        try:
+            bus.write(sid, item, value)
+        except ServoError:               # it answered, refusing: it holds the old value
+            raise
+        except BusError as exc:          # sent: the servo may hold it, though nothing confirmed it
+            raise _unconfirmed(joint, exc, done, f"{item} {value}") from None
+        try:
+            after = bus.read(sid, item, allow_alert=True)
+        except BusError as exc:
+            raise _unconfirmed(joint, exc, done, f"{item} {value}") from None
     if after != value:
-        raise BringupFault(f"servo {sid}: wrote {item} = {value}, it reads back {after}", tuple(done))
+        raise BringupFault(f"joint {joint.name!r}: servo {sid}: wrote {item} = {value}, it reads back {after}",
+                           tuple(done))
     steps.append(Step(item, before, after, note))
     if before != value:
         done.append(f"{item} {value}")
@@ -236,7 +281,12 @@ def _ensure(bus, sid, item, value, steps, done, say, note="") -> None:
     say(f"{item} {before} -> {after}{detail}" if before != after else f"{item} {after}{detail}, as it was")
 
 
-def _status_return_level(bus, sid, steps, say) -> None:
+def _unconfirmed(joint, exc, done, sent: str) -> BringupFault:
+    return BringupFault(f"joint {joint.name!r}: {exc}; run setup again (it finds the servo wherever it is now)",
+                        tuple(done), (sent,))
+
+
+def _status_return_level(bus, joint, sid, steps, say) -> None:
     try:
         level = bus.read(sid, "Status Return Level", allow_alert=True)
     except BusTimeout:                # level 0 answers pings only
@@ -245,7 +295,8 @@ def _status_return_level(bus, sid, steps, say) -> None:
         bus.write_no_reply(sid, "Status Return Level", STATUS_RETURN_ALL)
     after = bus.read(sid, "Status Return Level", allow_alert=True)
     if after != STATUS_RETURN_ALL:
-        raise BringupFault(f"servo {sid}: Status Return Level reads {after} after writing {STATUS_RETURN_ALL}")
+        raise BringupFault(f"joint {joint.name!r}: servo {sid}: Status Return Level reads {after} after writing "
+                           f"{STATUS_RETURN_ALL}")
     steps.append(Step("Status Return Level", level, after, "RAM: every power-up restores 2"))
     say(f"Status Return Level {level} -> {after} (RAM: every power-up restores 2)" if level != after
         else f"Status Return Level {after} (RAM: every power-up restores 2)")
@@ -283,6 +334,15 @@ def _change_baud(bus, joint, sid, old_bps: int, new_bps: int, steps, done, say) 
     steps.append(Step("Baud Rate", BAUD_REGISTER[old_bps], got, f"{old_bps} -> {new_bps} bit/s"))
     done.append(f"Baud Rate {got}")
     say(f"Baud Rate {BAUD_REGISTER[old_bps]} -> {got} ({old_bps} -> {new_bps} bit/s)")
+
+
+def _hardware_errors(bus, sid, say) -> None:
+    """Say what a servo's Hardware Error Status reports (set up all the same: EEPROM takes writes
+    whatever it holds, but the servo will refuse torque until the cause is gone and it rebooted)."""
+    errors = decode_hardware_error(bus.read(sid, "Hardware Error Status", allow_alert=True))
+    for name in errors:
+        say(f"WARNING: servo {sid} reports hardware error {name}: it will not take torque until you "
+            f"{HARDWARE_ADVICE.get(name, 'remove the cause')} and reboot it (power off and on)")
 
 
 def _restore_torque(bus, sid, say) -> None:

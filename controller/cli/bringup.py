@@ -6,19 +6,23 @@ Prompts go to stderr and wait for Enter on stdin (`--yes`: no waiting, for scrip
 to stdout (with --json, one JSON object as the last line). Exit status: 2 for bad input or a
 refusal before anything was written (unknown joint, servos sharing an id, another model than
 the config's), 1 for a bus fault or a step that failed part way (the message says what was
-written), 0 done.
+written), 0 done. A Ctrl-C or SIGTERM while one servo is being set up, or while `calibrate --write`
+writes the servos and the config, takes effect once that is done (exit 130), so that neither is
+left half written.
 """
 from __future__ import annotations
 
+import signal
 import sys
+import threading
 import tomllib
 from contextlib import contextmanager
 from dataclasses import asdict, replace
 
 from controller.bringup import (
-    BringupFault, BringupRefused, ConfigEditError, ScanReport, apply_zero, check_servo_mode, check_writable,
-    choose_servo, edit_joint_keys, measure_sign, parse_bauds, parse_ids, plan_zero, positive_direction, scan_bus,
-    setup_servo, write_joint_keys)
+    BringupFault, BringupRefused, ConfigEditError, ScanReport, apply_zero, check_editable, check_servo_mode,
+    check_writable, choose_servo, edit_joint_keys, measure_sign, parse_bauds, parse_ids, plan_zero, positive_direction,
+    scan_bus, setup_servo, unplaced, write_joint_keys)
 from controller.cli.output import EXIT_OK, BadInput, Fault
 from controller.cli.runs import command_errors
 from controller.config import DYNAMIXEL_BAUDRATES, ConfigError, rig_from_dict
@@ -133,6 +137,37 @@ def _bringup_errors():
         raise BadInput(str(exc)) from None
 
 
+@contextmanager
+def _finish_first(say, what: str):
+    """The body runs to its end whatever Ctrl-C or SIGTERM come meanwhile (main thread only): a
+    write sequence cut part way would leave servos, or servos and config, disagreeing with no one
+    told. A signal that came is then delivered as it would have been (the command stops: exit 130),
+    unless the body failed (its error says what was written, and the command ends anyway)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    caught: list[int] = []
+
+    def hold(signum, frame):             # (no printing here: it may land inside another print)
+        caught.append(signum)
+
+    old = {signum: signal.signal(signum, hold) for signum in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for signum, handler in old.items():
+            signal.signal(signum, handler)
+    if caught:                           # (only reached when the body ended normally)
+        say(f"interrupted: {what} was finished first (stopped part way, it would be left half done); "
+            "stopping now")
+        signum = caught[0]
+        handler = old[signum]
+        if callable(handler):
+            handler(signum, None)        # the command's own (OneInterrupt): KeyboardInterrupt, or held
+        elif handler != signal.SIG_IGN:
+            raise KeyboardInterrupt
+
+
 def _where(s) -> str:
     firmware = f", firmware {s.firmware}" if s.firmware is not None else ""
     return f"ID {s.id} at {s.baudrate} bit/s, Protocol {s.protocol}.0: {s.model_name} (model {s.model_number}{firmware})"
@@ -187,6 +222,8 @@ def cmd_setup(args, cfg, out) -> int:
         raise BadInput(str(exc)) from None
     if not bauds:
         raise BadInput(f"--bauds {args.bauds}: dynamixel-sdk can set none of these speeds")
+    if args.ids and args.protocol == "2":
+        raise BadInput("--ids bounds the Protocol 1.0 search, which --protocol 2 leaves out: give one of them")
     try:
         ids = parse_ids(args.ids, 253) if args.ids else None
     except ValueError as exc:
@@ -201,13 +238,16 @@ def cmd_setup(args, cfg, out) -> int:
                                   f"{joint.servo_id} at {cfg.bus.baudrate} bit/s) alone, or with servos already set up.")
             say(f"{joint.name}: looking for its servo at {', '.join(map(str, bauds))} bit/s (Protocol 2.0) ...")
             report = scan_bus(bus, bauds, (2,), name_duplicates=False)
-            if not report.servos and not report.duplicates and args.protocol == "both":
-                say(f"{joint.name}: no Protocol 2.0 servo; looking for Protocol 1.0 ones (one ping per id and "
+            if not unplaced(report, cfg, joint) and not report.duplicates and args.protocol == "both":
+                none = "no Protocol 2.0 servo" + (" but those set up already" if report.servos else "")
+                say(f"{joint.name}: {none}; looking for Protocol 1.0 ones (one ping per id and "
                     "speed: about 5 s per speed at a 20 ms timeout) ...")
-                report = scan_bus(bus, bauds, (1,), ids)
+                older = scan_bus(bus, bauds, (1,), ids)    # beside the set-up ones, which choose_servo must see
+                report = ScanReport(report.servos + older.servos, older.duplicates, {**report.skipped, **older.skipped})
             found = choose_servo(report, cfg, joint)
             say(f"{joint.name}: found {_where(found)}")
-            steps = setup_servo(bus, cfg, joint, found, say=lambda text, n=joint.name: say(f"  {n}: {text}"))
+            with _finish_first(say, f"setting up {joint.name}'s servo"):
+                steps = setup_servo(bus, cfg, joint, found, say=lambda text, n=joint.name: say(f"  {n}: {text}"))
             say(f"{joint.name}: servo ID {joint.servo_id} at {cfg.bus.baudrate} bit/s, every item read back")
             results.append({"joint": joint.name, "found": {"id": found.id, "baudrate": found.baudrate,
                                                            "protocol": found.protocol, "model": found.model_name,
@@ -225,11 +265,18 @@ def cmd_calibrate(args, cfg, out) -> int:
     here = args.here or args.yes
     say = _say(out)
     index = {j.name: k for k, j in enumerate(cfg.joints)}
-    if args.write:                       # before any servo is touched: the config must be replaceable
-        try:
+    # Before any servo is touched (torque off lets a joint sag): the config's text must take the
+    # edit (its zero_ticks, and sign where a turn may change it), and with --write be replaceable.
+    try:
+        text = cfg.path.read_text(encoding="utf-8")
+        check_editable(text, {index[j.name]: ("zero_ticks",) + (() if here else ("sign",)) for j in joints},
+                       str(cfg.path))
+        if args.write:
             check_writable(cfg.path)
-        except ConfigEditError as exc:
-            raise BadInput(str(exc)) from None
+    except ConfigEditError as exc:
+        raise BadInput(str(exc)) from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise BadInput(f"{cfg.path}: cannot read ({getattr(exc, 'strerror', None) or exc})") from None
     with _bus(cfg, args, cfg.bus.baudrate) as (session, bus), _bringup_errors():
         for joint in joints:
             try:
@@ -245,7 +292,7 @@ def cmd_calibrate(args, cfg, out) -> int:
             for j in was_on:
                 bus.write(j.servo_id, "Torque Enable", 0)
             say(f"torque off on {', '.join(j.name for j in joints)}")
-            result = _calibrate(args, cfg, bus, joints, here, index, say)
+            result = _calibrate(args, cfg, text, bus, joints, here, index, say)
         except Exception as exc:
             _torque_back(bus, was_on, say, pending=exc)
             raise
@@ -280,7 +327,7 @@ def _torque_back(bus, was_on, say, pending: Exception | None = None, quiet: bool
         raise Fault(f"{first}torque could not be put back on: {'; '.join(failed)}") from None
 
 
-def _calibrate(args, cfg, bus, joints, here, index, say) -> dict:
+def _calibrate(args, cfg, text, bus, joints, here, index, say) -> dict:
     if here:
         say("the present pose is the zero pose" + (" (--yes)" if args.yes and not args.here else " (--here)"))
     else:
@@ -327,23 +374,31 @@ def _calibrate(args, cfg, bus, joints, here, index, say) -> dict:
                      else plan.homing_now, "homing_offset_written": bool(args.write and plan.homing_new is not None),
                      "position_limits": None, "sign": joint.sign, "sign_measured": signs.get(j.name)})
     # The new text is made and checked (it parses and loads) before any servo is written to.
-    new_text, lines = edit_joint_keys(cfg.path.read_text(encoding="utf-8"), changes, str(cfg.path))
+    new_text, lines = edit_joint_keys(text, changes, str(cfg.path))
     rig_from_dict(tomllib.loads(new_text), cfg.path)
     if args.write:
-        written: list[str] = []          # each servo item written and read back, across the joints
-        try:
-            for (j, joint, plan), row in zip(plans, rows):
-                limits = apply_zero(bus, joint, plan, written)
-                row["position_limits"] = list(limits) if limits else None
-        except BringupFault as exc:
-            nothing = "" if exc.done else " (nothing was written and verified before it)"
-            raise Fault(f"{exc}{nothing}; {cfg.path} was not changed") from None
-        try:
-            lines = write_joint_keys(cfg.path, changes)
-        except (ConfigEditError, ConfigError) as exc:
-            if not written:
-                raise
-            raise Fault(f"{exc}; the servos were written already ({', '.join(written)}): the config and the "
-                        "servos now disagree, run calibrate --write again once the file can be written") from None
+        with _finish_first(say, f"writing the calibration to the servos and {cfg.path}"):
+            lines = _write_calibration(cfg, bus, plans, rows, changes)
     return {"joints": rows, "lines": lines}
+
+
+def _write_calibration(cfg, bus, plans, rows, changes) -> list:
+    """Each plan's Homing Offset and limits on its servo, then the config's lines; the lines."""
+    written: list[str] = []              # each servo item written and read back, across the joints
+    try:
+        for (j, joint, plan), row in zip(plans, rows):
+            limits = apply_zero(bus, joint, plan, written)
+            row["position_limits"] = list(limits) if limits else None
+    except BringupFault as exc:
+        if exc.done or exc.unconfirmed:
+            raise Fault(f"{exc}; {cfg.path} was not changed: run calibrate --write again before moving the rig "
+                        "(until then its zero_ticks may not match the servos)") from None
+        raise Fault(f"{exc} (nothing was written before it); {cfg.path} was not changed") from None
+    try:
+        return write_joint_keys(cfg.path, changes)
+    except (ConfigEditError, ConfigError) as exc:
+        if not written:
+            raise
+        raise Fault(f"{exc}; the servos were written already ({', '.join(written)}): the config and the "
+                    "servos now disagree, run calibrate --write again once the file can be written") from None
 

@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import io
 import math
+import os
+import signal
 from dataclasses import replace
 
 import numpy as np
@@ -17,6 +19,9 @@ from hypothesis import strategies as st
 from controller.bringup import BringupRefused, measure_sign, plan_zero, positive_direction
 from controller.config import load_rig
 from controller.dynamixel import DynamixelBus
+from sim.clock import WallClock
+from sim.desk import Desk
+from sim.servo import IdealPlant, Servo
 
 MODES = {"position": 3, "extended_position": 4}
 
@@ -207,3 +212,92 @@ def test_stdin_closed_at_a_prompt_is_one_line_exit_2_with_torque_put_back(rig_co
     assert [s.get("Torque Enable") for s in d.desk.servos] == [1, 0, 0]     # as it was found
     assert d.desk.servos[1].get("Homing Offset") == 0 and path.read_text() == before
 
+
+
+@pytest.mark.parametrize("flags", [["--here"], ["--here", "--write"], []], ids=["here", "here-write", "sign-check"])
+def test_a_config_it_cannot_edit_is_refused_before_torque_goes_off(rig_copy, factory_desk, gimbal, camera, flags):
+    # (torque went off on every joint, letting the rig sag, before the text was found not to be
+    # editable: exit 2 "bad input", after a servo had been written to and let go)
+    path = rig_copy(replace={"zero_ticks = 2048": "zero_ticks = 0x800"})     # yaw's: hex, not a plain integer
+    before = path.read_text()
+    d = set_up(factory_desk(path, mount_ticks=[3000, 300, 1900], connect=("all",)), camera)
+    with DynamixelBus(d.port, 1_000_000, timeout_ms=250) as bus:
+        bus.write(1, "Torque Enable", 1)                    # yaw holds the rig up
+    writes = [s.revision for s in d.desk.servos]
+    run = gimbal("--config", path, "--port", d.port, "calibrate", *flags, stdin="\n" * 4)
+    assert run.code == 2, run.err
+    assert run.errors == [f"gimbal: {path}: joints[0].zero_ticks is not written as one plain `zero_ticks = <integer>` "
+                          "line; edit it by hand"]
+    assert [s.revision for s in d.desk.servos] == writes            # nothing written to any servo
+    assert [s.get("Torque Enable") for s in d.desk.servos] == [1, 0, 0]
+    assert path.read_text() == before
+
+
+class PressesCtrlC(Servo):
+    """A servo on the desk; the person at it presses Ctrl-C the moment ``item`` is written to it
+    over the bus (once ``armed``)."""
+
+    def __init__(self, *args, item: str, **kwargs):
+        self.armed = False
+        self.item_name = item
+        super().__init__(*args, **kwargs)
+
+    def set(self, name, value):
+        super().set(name, value)
+        if self.armed and name == self.item_name:
+            self.armed = False
+            os.kill(os.getpid(), signal.SIGINT)
+
+
+def test_ctrl_c_while_writing_leaves_the_servo_and_the_config_agreeing(rig_copy, desk_bus, gimbal, camera):
+    # (Ctrl-C right after roll's Homing Offset was written stopped before the config was: the
+    # config's zero_ticks no longer matched the servo, and the line said only "interrupted")
+    path = rig_copy()
+    s = PressesCtrlC(2, "XM430-W350", initial_ticks=300, item="Homing Offset")    # its zero needs an offset
+    for item, value in (("Baud Rate", 3), ("Operating Mode", 3), ("Return Delay Time", 0)):
+        s.set(item, value)
+    d = desk_bus(Desk(["roll"], [s], IdealPlant([s]), WallClock(), connect=("roll",)))
+    s.armed = True
+    run = gimbal("--config", path, "--port", d.port, "calibrate", "--joint", "roll", "--here", "--write")
+    assert run.code == 130, run.err
+    assert not s.armed                                     # pressed as the offset went in
+    assert s.get("Homing Offset") == 1024
+    assert load_rig(path).joints[1].zero_ticks == 300 + 1024              # the config follows the servo
+    assert (s.get("Min Position Limit"), s.get("Max Position Limit")) == (812, 1836)
+    assert run.errors == ["gimbal: interrupted (Ctrl-C or SIGTERM)"]
+
+
+class FallsSilentAfter(Servo):
+    """A servo that takes a write of ``item`` and then answers nothing but pings (its cable half
+    out), once ``armed``."""
+
+    def __init__(self, *args, item: str, **kwargs):
+        self.armed = False
+        self.item_name = item
+        super().__init__(*args, **kwargs)
+
+    def set(self, name, value):
+        super().set(name, value)
+        if self.armed and name == self.item_name:
+            self.armed = False
+            super().set("Status Return Level", 0)
+
+
+def test_a_write_the_servo_took_but_never_confirmed_is_named_in_the_fault(rig_copy, desk_bus, gimbal):
+    # (the Homing Offset reached the servo, its read-back did not come: the line said "nothing was
+    # written and verified", and the config's zero_ticks, unchanged, no longer matched the servo)
+    path = rig_copy()
+    before = path.read_text()
+    s = FallsSilentAfter(2, "XM430-W350", initial_ticks=300, item="Homing Offset")
+    for item, value in (("Baud Rate", 3), ("Operating Mode", 3), ("Return Delay Time", 0)):
+        s.set(item, value)
+    d = desk_bus(Desk(["roll"], [s], IdealPlant([s]), WallClock(), connect=("roll",)))
+    s.armed = True
+    run = gimbal("--config", path, "--port", d.port, "calibrate", "--joint", "roll", "--here", "--write")
+    assert run.code == 1 and len(run.errors) == 1, run.err
+    assert s.get("Homing Offset") == 1024                              # the servo holds it
+    line = run.errors[0]
+    assert "sent but not confirmed, so the servo may hold it: servo 2 Homing Offset = 1024" in line
+    assert "nothing was written" not in line
+    assert f"{path} was not changed: run calibrate --write again before moving the rig" in line
+    assert path.read_text() == before

@@ -123,3 +123,15 @@ def test_a_symlinked_config_keeps_its_link_and_its_target_is_edited(rig_copy):
     assert link.is_symlink() and os.readlink(link) == os.path.join("rigs", real.name)
     assert load_rig(real).joints[0].zero_ticks == 3000 and load_rig(link).joints[0].zero_ticks == 3000
     assert sorted(p.name for p in real.parent.iterdir()) == [real.name]      # no temporary file left
+
+
+def test_writing_keeps_the_files_owner_and_group(rig_copy):
+    # (the edit's new file was the writer's: `sudo gimbal calibrate --write`, for the serial
+    # port's permissions, left the user's config owned by root)
+    path = rig_copy()
+    if os.geteuid() == 0:                       # root can give the file to someone else first
+        os.chown(path, 4321, 4322)
+    owner = os.stat(path).st_uid, os.stat(path).st_gid
+    write_joint_keys(path, {0: {"zero_ticks": 3000}})
+    assert load_rig(path).joints[0].zero_ticks == 3000
+    assert (os.stat(path).st_uid, os.stat(path).st_gid) == owner

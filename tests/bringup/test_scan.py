@@ -80,3 +80,15 @@ def test_parse_bauds_and_ids():
         parse_bauds(",")
     with pytest.raises(ValueError, match="within 0..252"):
         parse_ids("250-253")
+
+
+@pytest.mark.parametrize("command", [["scan", "--all"], ["setup", "--yes"]])
+@pytest.mark.parametrize("word", ["inf", "1e400", "-inf", "infM"])
+def test_a_baud_rate_of_infinity_is_bad_input_not_an_internal_error(gimbal, command, word):
+    # (float("inf") and float("1e400") parsed, then int() of them raised OverflowError: exit 1,
+    # "internal error")
+    run = gimbal("--port", "/dev/null", *command, "--bauds", f"57600,{word}")
+    assert run.code == 2, run.err
+    assert run.errors == [f"gimbal: --bauds: {word.rstrip('M')!r} is not a number of bit/s"]
+    with pytest.raises(ValueError, match="is not a number of bit/s"):
+        parse_bauds(word)

@@ -4,6 +4,8 @@ that vanishes part way, nothing connected, bad options."""
 from __future__ import annotations
 
 import io
+import os
+import signal
 
 import pytest
 
@@ -194,3 +196,153 @@ def test_setup_with_stdin_closed_at_its_prompt_is_one_line_exit_2(rig_copy, fact
     assert run.code == 2 and len(run.errors) == 1, run.err
     assert "stdin closed while waiting for Enter; give --yes" in run.errors[0]
     assert d.desk.servos[0].get("ID") == 1 and d.desk.servos[0].get("Baud Rate") == 1     # still factory-new
+
+
+def test_ids_with_protocol_2_only_is_refused_not_ignored(rig_copy, factory_desk, gimbal):
+    # (--ids bounds only the Protocol 1.0 search: with --protocol 2 it was silently ignored)
+    path = rig_copy()
+    d = factory_desk(path, connect=("yaw",))
+    run = gimbal("--config", path, "--port", d.port, "setup", "--joint", "yaw", "--yes", "--bauds", "57600",
+                 "--protocol", "2", "--ids", "1-3")
+    assert run.code == 2 and len(run.errors) == 1, run.err
+    assert "--ids" in run.errors[0] and "--protocol 2" in run.errors[0]
+    assert eeprom(d.desk.servos[0])["ID"] == 1 and eeprom(d.desk.servos[0])["Baud Rate"] == 1     # untouched
+
+
+class PressesCtrlC(Servo):
+    """A servo on the desk; the person at it presses Ctrl-C the moment ``item`` is written to it
+    over the bus (once ``armed``)."""
+
+    def __init__(self, *args, item: str, **kwargs):
+        self.armed = False
+        self.item_name = item
+        super().__init__(*args, **kwargs)
+
+    def set(self, name, value):
+        super().set(name, value)
+        if self.armed and name == self.item_name:
+            self.armed = False
+            os.kill(os.getpid(), signal.SIGINT)
+
+
+def test_ctrl_c_mid_setup_finishes_the_servo_then_stops(rig_copy, desk_bus, gimbal):
+    # (Ctrl-C between two EEPROM writes left the servo half set up, at its old id and speed with
+    # a new mode, and said only "interrupted")
+    path = rig_copy()
+    s = PressesCtrlC(1, "XM430-W350", initial_ticks=1000, item="Min Position Limit")
+    s.set("Baud Rate", 1)
+    d = desk_bus(Desk(["roll", "pitch"], [s], IdealPlant([s]), WallClock(), connect=("roll",)))
+    s.armed = True
+    run = gimbal("--config", path, "--port", d.port, "setup", "--joint", "roll", "--joint", "pitch", "--yes",
+                 "--bauds", "57600", "--protocol", "2")
+    assert run.code == 130, run.err
+    assert not s.armed                                            # it was pressed, part way
+    assert (s.get("ID"), s.get("Baud Rate"), s.get("Return Delay Time")) == (2, 3, 0)     # roll's, whole
+    assert "interrupted: setting up roll's servo was finished first" in run.out
+    assert "pitch: looking for its servo" not in run.out                                   # pitch not begun
+    assert run.errors == ["gimbal: interrupted (Ctrl-C or SIGTERM)"]
+
+
+class KeepsOldLimit(Servo):
+    """A servo whose Max Position Limit does not take a write (it keeps the old value)."""
+
+    def set(self, name, value):
+        if name == "Max Position Limit" and getattr(self, "stuck", False):
+            return
+        super().set(name, value)
+
+
+def test_a_write_that_does_not_read_back_names_the_joint(rig_copy, desk_bus, gimbal):
+    # (the read-back failures of setup's items named the servo only, unlike its other failures)
+    path = rig_copy()
+    s = KeepsOldLimit(1, "XM430-W350", initial_ticks=1000)
+    s.set("Baud Rate", 1)
+    s.stuck = True
+    d = desk_bus(Desk(["servo"], [s], IdealPlant([s]), WallClock(), connect=("servo",)))
+    run = gimbal("--config", path, "--port", d.port, "setup", "--joint", "roll", "--yes", "--bauds", "57600",
+                 "--protocol", "2")
+    assert run.code == 1 and len(run.errors) == 1, run.err
+    assert run.errors[0].startswith("gimbal: joint 'roll': servo 1: wrote Max Position Limit = 2560, it reads back 4095")
+    assert "(written and verified before: Min Position Limit 1536" in run.errors[0]
+
+
+class FallsSilentAfter(Servo):
+    """A servo that takes a write of ``item`` and then answers nothing but pings, once ``armed``."""
+
+    def __init__(self, *args, item: str, **kwargs):
+        self.armed = False
+        self.item_name = item
+        super().__init__(*args, **kwargs)
+
+    def set(self, name, value):
+        super().set(name, value)
+        if self.armed and name == self.item_name:
+            self.armed = False
+            super().set("Status Return Level", 0)
+
+
+def test_a_write_the_servo_took_but_never_confirmed_is_named_in_the_fault(rig_copy, desk_bus, gimbal):
+    # (the line listed what was verified only: the limit the servo now held went unmentioned)
+    path = rig_copy()
+    s = FallsSilentAfter(1, "XM430-W350", initial_ticks=1000, item="Min Position Limit")
+    s.set("Baud Rate", 1)
+    d = desk_bus(Desk(["roll"], [s], IdealPlant([s]), WallClock(), connect=("roll",)))
+    s.armed = True
+    run = gimbal("--config", path, "--port", d.port, "setup", "--joint", "roll", "--yes", "--bauds", "57600",
+                 "--protocol", "2")
+    assert run.code == 1 and len(run.errors) == 1, run.err
+    assert s.get("Min Position Limit") == 1536
+    assert "joint 'roll': servo 1: read Min Position Limit: no status packet" in run.errors[0]
+    assert "sent but not confirmed, so the servo may hold it: Min Position Limit 1536" in run.errors[0]
+    assert "run setup again" in run.errors[0]
+
+
+def test_a_servo_reporting_a_hardware_error_is_set_up_and_the_error_said(rig_copy, desk_bus, gimbal):
+    # (setup said "every item read back" and nothing else: the servo's overload, which will refuse
+    # torque at the first move, went unmentioned)
+    path = rig_copy()
+    d, s = lone(desk_bus)
+    s.hardware_fault("overload")
+    run = gimbal("--config", path, "--port", d.port, "setup", "--joint", "roll", "--yes", "--bauds", "57600",
+                 "--protocol", "2")
+    assert run.code == 0, run.err
+    assert (s.get("ID"), s.get("Baud Rate")) == (2, 3)
+    assert ("roll: WARNING: servo 2 reports hardware error overload: it will not take torque until you free the joint "
+            "of the load beyond its output and reboot it") in run.out
+
+
+def test_a_protocol_1_servo_at_id_253_gets_its_id_before_it_speaks_2(rig_copy, desk_bus, gimbal):
+    # (253 is an id in Protocol 1.0 only: Protocol Type 2 was written first, then the 2.0 ping of
+    # 253 was an internal error, and the servo was left speaking 2.0 at an id no 2.0 packet can reach)
+    path = rig_copy()
+    s = Servo(1, "XM430-W350", initial_ticks=1000)
+    s.set("Baud Rate", 3)
+    s.set("Protocol Type", 1)
+    s.set("ID", 253)                                           # (Servo() itself takes 2.0 ids only)
+    d = desk_bus(Desk(["servo"], [s], IdealPlant([s]), WallClock(), connect=("servo",)))
+    run = gimbal("--config", path, "--port", d.port, "setup", "--joint", "roll", "--yes", "--bauds", "1M",
+                 "--ids", "252-253")
+    assert run.code == 0, run.err
+    assert "found ID 253 at 1000000 bit/s, Protocol 1.0" in run.out and "ID 253 -> 2 (over Protocol 1.0)" in run.out
+    assert [s.get(item) for item in ("ID", "Protocol Type", "Baud Rate", "Min Position Limit")] == [2, 2, 3, 1536]
+
+
+def test_a_protocol_1_servo_is_found_beside_servos_already_set_up(rig_copy, factory_desk, desk_bus, gimbal):
+    # (the Protocol 1.0 search ran only when no 2.0 servo at all answered: beside yaw, already set
+    # up, roll's 1.0 servo was "no servo answers"; and at yaw's id and speed it would have become
+    # a second 2.0 servo at ID 1, had the protocol been switched before the id)
+    path = rig_copy()
+    yaw = Servo(1, "XM430-W350", initial_ticks=1000)
+    old = Servo(1, "XM430-W350", initial_ticks=1000)           # roll's, Protocol 1.0, at yaw's id and speed
+    for servo, mode, protocol in ((yaw, 4, 2), (old, 3, 1)):
+        for item, value in (("Baud Rate", 3), ("Operating Mode", mode), ("Return Delay Time", 0),
+                            ("Protocol Type", protocol)):
+            servo.set(item, value)
+    d = desk_bus(Desk(["yaw", "roll"], [yaw, old], IdealPlant([yaw, old]), WallClock(), connect=("all",)))
+    before = eeprom(yaw)
+    run = gimbal("--config", path, "--port", d.port, "setup", "--joint", "roll", "--yes", "--bauds", "1M",
+                 "--ids", "0-3")
+    assert run.code == 0, run.err
+    assert "found ID 1 at 1000000 bit/s, Protocol 1.0" in run.out
+    assert [old.get(item) for item in ("ID", "Protocol Type", "Baud Rate", "Min Position Limit")] == [2, 2, 3, 1536]
+    assert eeprom(yaw) == before                                  # the set-up servo untouched
