@@ -18,6 +18,12 @@ class LogError(ValueError):
     """A log that cannot be read as attitude; the message is one line naming file and problem."""
 
 
+class Loss(str):
+    """A note that says what the reader lost or could not take as the file says: samples dropped,
+    damaged bytes skipped, a cut end, a name that disagrees with the content. Notes are plain
+    strings; these are the ones a user must be told of (AttitudeLog.losses; `gimbal` prints them)."""
+
+
 @dataclass
 class RawAttitude:
     """Samples as a reader found them, before the shared clean-up in `controller.logs._finish`.

@@ -6,13 +6,14 @@ means "execute it"), so the readers are constructed directly.
 from __future__ import annotations
 
 import math
+import re
 from collections import Counter
 from pathlib import Path
 
 import numpy as np
 
 from controller import rotation
-from controller.logs.common import FRAME_NED, LogError, RawAttitude, describe_exception, quiet_library_output
+from controller.logs.common import FRAME_NED, LogError, Loss, RawAttitude, describe_exception, quiet_library_output
 
 # EKF quaternions, best first (XKQ: EKF3 with a core field C; XKQ1: EKF3 core 1; NKQ*: EKF2).
 DATAFLASH_QUAT_TYPES = ("XKQ", "XKQ1", "NKQ1", "NKQ")
@@ -39,6 +40,25 @@ def _open_dataflash(path: Path):
     return DFReader.DFReader_binary(str(path), zero_time_base=False)
 
 
+def _damage_notes(reader, chatter: str) -> list[str]:
+    """What DFReader skipped (it prints 'Skipped N bad bytes in log at offset X') and whether the
+    log ends inside a message (a log whose writer stopped mid-message: a crash, a power cut)."""
+    notes = []
+    skipped = [(int(n), int(at)) for n, at in re.findall(r"Skipped (\d+) bad bytes in log at offset (\d+)", chatter)]
+    if skipped:
+        notes.append(Loss(f"skipped {sum(n for n, _ in skipped)} damaged bytes in {len(skipped)} place(s) "
+                          f"(first at byte {skipped[0][1]}): the messages there are lost"))
+    # DFReader's index holds the offset of every message it found, the last one even when cut off.
+    offsets, formats = getattr(reader, "offsets", None), getattr(reader, "formats", {})
+    if offsets is not None:
+        last = max(((found[-1], kind) for kind, found in enumerate(offsets) if len(found) and kind in formats),
+                   default=None)
+        if last is not None and last[0] + formats[last[1]].len > reader.data_len:
+            notes.append(Loss(f"the log ends inside a message ({formats[last[1]].name}) at byte {last[0]} (cut off "
+                              "while it was written?): read the complete messages before it"))
+    return notes
+
+
 def read_dataflash(path: Path) -> RawAttitude:
     """Read attitude from an ArduPilot DataFlash log (.bin, or text .log).
 
@@ -49,7 +69,7 @@ def read_dataflash(path: Path) -> RawAttitude:
     wanted = [*DATAFLASH_QUAT_TYPES, DATAFLASH_EULER_TYPE]
     found: dict[str, list] = {name: [] for name in wanted}
     try:
-        with quiet_library_output():
+        with quiet_library_output() as chatter:
             reader = _open_dataflash(path)
             while True:
                 msg = reader.recv_match(type=wanted)
@@ -61,7 +81,7 @@ def read_dataflash(path: Path) -> RawAttitude:
         raise LogError(f"{path}: DataFlash log could not be parsed after {counted} attitude messages "
                        f"({describe_exception(exc)})") from None
 
-    notes: list[str] = []
+    notes = _damage_notes(reader, chatter.getvalue())
     present = {name: len(v) for name, v in found.items() if v}
     if present:
         notes.append("DataFlash attitude messages present: " + ", ".join(f"{k} x{v}" for k, v in present.items()))
@@ -128,14 +148,23 @@ def read_tlog(path: Path) -> RawAttitude:
         raise LogError(f"{path}: no attitude in this MAVLink log (no ATTITUDE_QUATERNION or ATTITUDE messages)")
     notes = ["MAVLink attitude messages: " + ", ".join(
         f"{name} from {sysid}/{compid} x{len(v)}" for (name, sysid, compid), v in sorted(found.items()))]
-    for name in wanted:
-        candidates = {key: msgs for key, msgs in found.items() if key[0] == name}
-        if candidates:
-            key = max(candidates, key=lambda k: len(candidates[k]))
-            msgs = candidates[key]
-            break
-    if len(candidates) > 1:
-        notes.append(f"several senders of {name}; used system {key[1]} component {key[2]}")
+    # One sender: the vehicle's autopilot (component 1, MAV_COMP_ID_AUTOPILOT1) where one sends
+    # attitude, else the sender of most attitude messages; of several vehicles, the busiest. (A
+    # companion's sparse quaternions once won over the autopilot's ATTITUDE at ten times the rate.)
+    senders = Counter()
+    for (_, sysid, compid), msgs in found.items():
+        senders[(sysid, compid)] += len(msgs)
+    autopilots = [s for s in senders if s[1] == 1] or list(senders)
+    sender = max(autopilots, key=lambda s: (senders[s], -s[0]))
+    quats = found.get(("ATTITUDE_QUATERNION", *sender), [])
+    eulers = found.get(("ATTITUDE", *sender), [])
+    name = "ATTITUDE_QUATERNION" if len(quats) >= 0.5 * len(eulers) else "ATTITUDE"
+    msgs = quats if name == "ATTITUDE_QUATERNION" else eulers
+    if len(senders) > 1:
+        notes.append(f"several senders of attitude; used system {sender[0]} component {sender[1]}"
+                     + (" (the autopilot)" if sender[1] == 1 else ""))
+    if quats and name == "ATTITUDE":
+        notes.append(f"ATTITUDE_QUATERNION also sent, but sparser ({len(quats)} vs {len(eulers)} ATTITUDE): used ATTITUDE")
     t = np.array([m.time_boot_ms for m in msgs], dtype=np.float64) * 1e-3
     if name == "ATTITUDE_QUATERNION":
         q = np.array([[m.q1, m.q2, m.q3, m.q4] for m in msgs], dtype=np.float64)

@@ -5,7 +5,7 @@ from pathlib import Path
 
 import numpy as np
 
-from controller.logs.common import FRAME_NED, LogError, RawAttitude, describe_exception, quiet_library_output
+from controller.logs.common import FRAME_NED, LogError, Loss, RawAttitude, describe_exception, quiet_library_output
 
 ULOG_MAGIC = b"ULog\x01\x12\x35"
 TOPIC = "vehicle_attitude"
@@ -58,10 +58,12 @@ def read_ulog(path: Path, allow_truncated: bool = False) -> RawAttitude:
         if not allow_truncated:
             raise LogError(f"{path}: byte {cut}: ULog truncated (the last message is cut off); "
                            "--allow-truncated (allow_truncated=True) reads the complete messages before it")
-        notes.append(f"ULog truncated at byte {cut}: read the complete messages before it")
+        notes.append(Loss(f"ULog truncated at byte {cut}: read the complete messages before it"))
     if getattr(ulog, "file_corruption", False):
-        notes.append("pyulog reports file corruption (damaged or truncated data was skipped)")
+        notes.append(Loss("pyulog reports file corruption (damaged or truncated data was skipped)"))
     datasets = sorted((d for d in ulog.data_list if d.name == TOPIC), key=lambda d: d.multi_id)
+    if not datasets and cut is not None:
+        raise LogError(f"{path}: byte {cut}: ULog truncated before any '{TOPIC}' data")
     if not datasets:
         raise LogError(f"{path}: no '{TOPIC}' data in this ULog (truncated, or attitude not logged)")
     data = datasets[0].data

@@ -31,7 +31,7 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from controller import rotation
-from controller.logs.common import FRAME_ENU, FRAME_NED, LogError, RawAttitude
+from controller.logs.common import FRAME_ENU, FRAME_NED, LogError, Loss, RawAttitude
 from controller.logs.tables import read_csv
 from controller.logs.mavlink import read_dataflash, read_tlog
 from controller.logs.px4 import read_ulog
@@ -73,6 +73,9 @@ EXTENSIONS = {
 }
 # Quaternions shorter than this are treated as "no attitude" rather than normalised.
 _MIN_QUAT_NORM = 1e-3
+# Samples whose quaternion norm differs from the log's median norm by more than this fraction are
+# damaged values (every format writes unit quaternions, or one scale throughout).
+_MAX_NORM_SPREAD = 0.1
 
 
 @dataclass(frozen=True)
@@ -114,6 +117,11 @@ class AttitudeLog:
     def rate_hz(self) -> float:
         """Mean sample rate in Hz ((N - 1) / duration); 0 for fewer than two samples."""
         return (len(self) - 1) / self.duration if len(self) > 1 and self.duration > 0 else 0.0
+
+    @property
+    def losses(self) -> list[str]:
+        """The notes that say what was lost or not taken as the file says (common.Loss)."""
+        return [note for note in self.notes if isinstance(note, Loss)]
 
     def yaw_origin(self, mode: str = "first") -> "AttitudeLog":
         """Return this log with the chosen yaw origin (see `apply_yaw_origin`)."""
@@ -174,11 +182,13 @@ def detect_format(path: str | os.PathLike) -> str:
         return "dataflash"
     if head.startswith(ROSBAG1_MAGIC) or head.startswith(MCAP_MAGIC) or head.startswith(SQLITE_MAGIC):
         return "rosbag"
+    # A tlog has no magic, but its frames are binary (0xFE/0xFD at byte 8): no text table looks like
+    # one, so the content wins over a name such as 'flight.csv' (read as text, it was 'not UTF-8').
+    if _looks_like_tlog(head):
+        return "tlog"
     ext = EXTENSIONS.get(path.suffix.lower())
     if ext is not None:
         return ext
-    if _looks_like_tlog(head):
-        return "tlog"
     if head.startswith(b"FMT,"):
         return "dataflash"  # DataFlash text log
     if _looks_like_text(head):
@@ -209,8 +219,9 @@ def read_attitude_log(
             {"t": name_or_index, "qw": ..., "qx": ..., "qy": ..., "qz": ...}.
         frame: "auto" (the format's native frame: NED/FRD for PX4/ArduPilot/MAVLink, ENU/FLU for
             ROS and CSV), "ned" or "enu" to state the log's frame explicitly.
-        allow_truncated: a ULog whose last message is cut off, or a CSV whose last line is
-            short, is a LogError unless this is True; then the complete part is read and noted.
+        allow_truncated: a ULog whose last message is cut off, a CSV whose last line is short
+            or cut, or a ROS 1 bag without its index (its recorder died) or cut off, is a
+            LogError unless this is True; then the complete part is read and noted.
 
     Returns:
         AttitudeLog with t (N,) seconds from the first sample and q (N, 4) w-first unit
@@ -228,7 +239,10 @@ def read_attitude_log(
     if not (stat.S_ISREG(info.st_mode) or stat.S_ISDIR(info.st_mode)):
         # (/dev/zero with format="csv" was read until memory ran out)
         raise LogError(f"{path}: not a regular file (a device, FIFO or socket); a log is a file or a ROS 2 bag folder")
-    if format == "auto":
+    if format == "auto" and stat.S_ISDIR(info.st_mode) and not (path / "metadata.yaml").is_file() and any(
+            p.suffix.lower() in (".db3", ".mcap") for p in path.iterdir()):
+        fmt = "rosbag"  # a bag folder that lost its metadata.yaml (not a bag to detect_format: see read_rosbag)
+    elif format == "auto":
         fmt = detect_format(path)
     elif format in FORMATS:
         fmt = format
@@ -249,10 +263,13 @@ def read_attitude_log(
     elif fmt == "tlog":
         raw = read_tlog(path)
     elif fmt == "rosbag":
-        raw = read_rosbag(path, topic=topic)
+        raw = read_rosbag(path, topic=topic, allow_truncated=allow_truncated)
     else:
         raw = read_csv(path, columns=columns, allow_truncated=allow_truncated)
 
+    named = EXTENSIONS.get(path.suffix.lower())
+    if format == "auto" and named is not None and named != fmt:
+        raw.notes.append(Loss(f"read as {fmt} by its content, though its name ({path.suffix}) says {named}"))
     if frame_key == "auto":
         source_frame = raw.frame
     else:
@@ -271,21 +288,33 @@ def _finish(path: Path, fmt: str, raw: RawAttitude, source_frame: str) -> Attitu
     if n_total == 0:
         raise LogError(f"{path}: {raw.what}: no samples")
 
-    norm = np.linalg.norm(q, axis=1)
+    norm = _quat_norms(q)
     good_q = np.all(np.isfinite(q), axis=1) & (norm > _MIN_QUAT_NORM)
     if raw.missing is not None:
         good_q &= ~np.asarray(raw.missing, dtype=bool)
+    # A quaternion far from the log's own scale is a damaged value (a flipped exponent bit of a
+    # float32 q[2] = 3e38 normalises to a 180 deg turn): counted with the missing ones, not kept.
+    off_scale = np.zeros_like(good_q)
+    if np.any(good_q):
+        scale = float(np.median(norm[good_q]))
+        off_scale = good_q & (np.abs(norm / scale - 1.0) > _MAX_NORM_SPREAD)
+        good_q &= ~off_scale
     good_t = np.isfinite(t)
     dropped = int(np.count_nonzero(~good_q))
     bad_t = int(np.count_nonzero(good_q & ~good_t))
     if dropped:
         first_bad = int(np.flatnonzero(~good_q)[0])
-        notes.append(
-            f"dropped {dropped} of {n_total} samples with a missing, zero or NaN quaternion "
+        notes.append(Loss(
+            f"dropped {dropped} of {n_total} samples with a missing, zero, NaN or damaged quaternion "
             f"(first at {raw.label(first_bad)})"
-        )
+        ))
+    if np.any(off_scale):
+        first_off = int(np.flatnonzero(off_scale)[0])
+        notes.append(Loss(f"of those, {int(np.count_nonzero(off_scale))} have a quaternion norm far from the log's "
+                          f"median {scale:.3g} (first at {raw.label(first_off)}: norm {norm[first_off]:.3g}; damaged "
+                          "values?)"))
     if bad_t:
-        notes.append(f"dropped {bad_t} samples with a missing or NaN time")
+        notes.append(Loss(f"dropped {bad_t} samples with a missing or NaN time"))
     keep = good_q & good_t
     if not np.any(good_q):
         raise LogError(f"{path}: {raw.what}: no valid quaternion in {n_total} samples (all missing, zero or NaN)")
@@ -299,6 +328,16 @@ def _finish(path: Path, fmt: str, raw: RawAttitude, source_frame: str) -> Attitu
     if off_unit > 1e-3:
         notes.append(f"normalised quaternions (largest norm error {off_unit:.3g})")
 
+    # A lone time far ahead of both neighbours (a damaged timestamp: one flipped bit of TimeUS) would
+    # otherwise hide every later sample behind it: it is dropped and counted as not increasing.
+    spikes = _time_spikes(t)
+    if spikes.size:
+        notes.append(Loss(f"dropped {spikes.size} samples whose time jumps ahead of both neighbours (a damaged "
+                          f"timestamp?), first at {raw.label(int(index[spikes[0]]))}: {t[spikes[0]]:.6g} s"))
+        spiked = np.ones(t.shape[0], dtype=bool)
+        spiked[spikes] = False
+        t, q, index = t[spiked], q[spiked], index[spiked]
+
     # Strictly increasing time: keep a sample only when it is later than every sample kept before.
     prior_max = np.maximum.accumulate(np.concatenate(([-np.inf], t[:-1])))
     increasing = t > prior_max
@@ -309,7 +348,7 @@ def _finish(path: Path, fmt: str, raw: RawAttitude, source_frame: str) -> Attitu
         if back.size:
             i = int(index[back[0] + 1])
             detail = f"; time jumps back by {t[back[0]] - t[back[0] + 1]:.3f} s at {raw.label(i)} (a reboot?)"
-        notes.append(f"dropped {non_increasing} samples whose time did not increase{detail}")
+        notes.append(Loss(f"dropped {non_increasing} samples whose time did not increase{detail}"))
         t, q, index = t[increasing], q[increasing], index[increasing]
 
     if source_frame == FRAME_NED:
@@ -327,10 +366,31 @@ def _finish(path: Path, fmt: str, raw: RawAttitude, source_frame: str) -> Attitu
         source_frame=source_frame,
         format=fmt,
         dropped=dropped,
-        non_increasing=non_increasing,
+        non_increasing=non_increasing + int(spikes.size),
         notes=notes,
         path=path,
     )
+
+
+def _quat_norms(q: np.ndarray) -> np.ndarray:
+    """(N, 4) -> (N,) Euclidean norms, without overflow for huge components (inf/NaN rows: inf/NaN)."""
+    with np.errstate(all="ignore"):
+        big = np.max(np.abs(q), axis=1)
+        safe = np.where(np.isfinite(big) & (big > 0), big, 1.0)
+        return np.linalg.norm(q / safe[:, None], axis=1) * np.where(np.isfinite(big), safe, big)
+
+
+def _time_spikes(t: np.ndarray, jump: float = 1.0) -> np.ndarray:
+    """Indices of samples whose time is more than `jump` s later than the next one while the next
+    one still follows the previous one (t[i-1] < t[i+1] < t[i]): a single damaged time, not a
+    reboot, a repeat or two samples swapped."""
+    if t.shape[0] < 3:
+        return np.empty(0, dtype=np.int64)
+    ahead = t[:-1] > t[1:] + jump  # sample i far later than sample i + 1
+    before = np.concatenate(([-np.inf], t[:-2]))  # sample i - 1 (none for the first)
+    fits = before < t[1:]
+    fits[0] &= t[1] < t[2]  # a damaged first time: the rest must run on from the second
+    return np.flatnonzero(ahead & fits)
 
 
 def _sign_continuous(q: np.ndarray) -> np.ndarray:
