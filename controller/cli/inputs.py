@@ -4,18 +4,19 @@ and the options that name outputs."""
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 import numpy as np
 
-from controller.cli.output import BadInput
+from controller.cli.output import PROG, BadInput
 from controller.kinematics import UnreachableError
 from controller.logs import FORMATS, LogError, LogWindow, read_log_window
 from controller.rotation import RotationError, look_at, quat_from_euler, quat_from_hpr, quat_normalize
 from controller.live.targets import angles
 
 __all__ = ["PROJECT_ROOT", "resolve_config", "add_target", "target_quat", "check_reachable", "add_log_options",
-           "log_window", "add_outputs", "ALLOW_TRUNCATED_HELP"]
+           "log_window", "log_notes", "add_outputs", "ALLOW_TRUNCATED_HELP"]
 
 PROJECT_ROOT = Path(__file__).resolve().parents[2]
 
@@ -119,8 +120,9 @@ def add_log_options(p) -> None:
 
 
 # (validate takes the same option)
-ALLOW_TRUNCATED_HELP = ("read a log cut off while it was written (a ULog or CSV whose last record is "
-                        "incomplete: a crash, a pulled card): its complete records before the cut")
+ALLOW_TRUNCATED_HELP = ("read a log cut off while it was written (a ULog, CSV or ROS 1 bag whose last record "
+                        "is incomplete, or a ROS 1 bag without its index: a crash, a pulled card): its complete "
+                        "records before the cut")
 
 
 def _speed(text: str):
@@ -141,11 +143,22 @@ def log_window(args, path) -> LogWindow:
     auto`, at the log's own pace: the command then asks controller.replay.auto_speed)."""
     speed = 1.0 if args.speed == "auto" else args.speed
     try:
-        return read_log_window(path, format=args.format, topic=args.topic, columns=args.columns,
-                               yaw_origin=args.yaw_origin, start=args.start, end=args.end, speed=speed,
-                               allow_truncated=args.allow_truncated)
+        window = read_log_window(path, format=args.format, topic=args.topic, columns=args.columns,
+                                 yaw_origin=args.yaw_origin, start=args.start, end=args.end, speed=speed,
+                                 allow_truncated=args.allow_truncated)
     except LogError as exc:
         raise BadInput(str(exc).splitlines()[0] if str(exc) else f"{path}: cannot read") from None
+    # what the reader lost (a cut end, damaged samples dropped, a name that disagrees with the
+    # content), one line each on stderr before anything is planned; every note is in --json's log_notes
+    # (the reader's notes once reached no user of the command)
+    for loss in window.log.losses:
+        print(f"{PROG}: {path}: {' '.join(loss.split())}", file=sys.stderr, flush=True)
+    return window
+
+
+def log_notes(window: LogWindow) -> list[str]:
+    """Every note of the reader on the log of `window`, for --json ("log_notes")."""
+    return [str(note) for note in window.log.notes]
 
 
 def add_outputs(p, render: bool = True) -> None:

@@ -2,7 +2,7 @@
 its figures, recording, report and video."""
 from __future__ import annotations
 
-from controller.cli.inputs import add_log_options, add_outputs, log_window
+from controller.cli.inputs import add_log_options, add_outputs, log_notes, log_window
 from controller.cli.output import BadInput, Progress
 from controller.cli.runs import command_errors, end_of_run, outputs_lost, print_run
 from controller.replay import auto_speed, replay
@@ -57,6 +57,7 @@ def cmd_replay(args, cfg, out) -> int:
         if page is not None:
             page.close()
     s = outcome.summary
+    s["log_notes"] = log_notes(window)
     if page is not None:
         s["web"] = page.url
     if best is not None:  # the speed auto played at came from the log at its own pace
