@@ -29,7 +29,7 @@ from controller.dynamixel.control_table import ModelTable
 voltage_to_v = ModelTable.voltage_to_v
 
 __all__ = [
-    "Rig", "Feedback", "GoalOutsideLimits", "RigError", "ServoMissing", "ModelMismatch",
+    "Rig", "release_torque", "Feedback", "GoalOutsideLimits", "RigError", "ServoMissing", "ModelMismatch",
     "BusError", "ServoError", "BusTimeout", "LIMIT_TOLERANCE_RAD", "IMPLAUSIBLE_BEYOND_LIMITS_RAD",
 ]
 
@@ -349,3 +349,38 @@ class Rig:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def release_torque(rig_config, bus: DynamixelBus | None = None) -> dict:
+    """Torque off on each joint's servo of ``rig_config``, one at a time, as far as each answers:
+    {joint name: None where it was released, else the one-line reason it was not (silent, another
+    model, the write refused)}. A servo that cannot be released never stops the others from
+    being released (`gimbal torque off` is what a user does when something is wrong; it once
+    released none while one servo was silent). A port that fails (PortError) is raised: nothing
+    more can be sent. ``bus``: as for Rig (opened from the config and closed here if None)."""
+    own = bus is None
+    if own:
+        b = rig_config.bus
+        bus = DynamixelBus(b.port, b.baudrate, timeout_ms=b.timeout_ms, retries=b.retries)
+    out: dict = {}
+    try:
+        for joint in rig_config.joints:
+            try:
+                try:
+                    bus.expect_model(joint.servo_id, joint.servo_model)
+                except ServoError:
+                    pass        # it answered, with an error byte: present (the write says whether it lands)
+                try:
+                    bus.write(joint.servo_id, "Torque Enable", 0)
+                except ServoError as exc:
+                    if exc.error_number:
+                        raise   # (the Alert bit alone, a hardware error it reports, does not refuse a write)
+                out[joint.name] = None
+            except PortError:
+                raise
+            except BusError as exc:           # silent, garbled, refused, or another model (ModelMismatch)
+                out[joint.name] = str(exc)
+    finally:
+        if own:
+            bus.close()
+    return out

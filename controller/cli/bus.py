@@ -9,6 +9,7 @@ from controller.cli.bringup import add_scan_all_options, cmd_scan_all
 from controller.cli.output import EXIT_OK, Fault
 from controller.cli.runs import bus_fault, command_errors, open_rig
 from controller.dynamixel import BusError, DynamixelBus
+from controller.rig import release_torque
 from controller.session import Session
 
 __all__ = ["register", "cmd_scan", "cmd_status", "cmd_torque"]
@@ -82,8 +83,34 @@ def cmd_status(args, cfg, out) -> int:
 
 
 def cmd_torque(args, cfg, out) -> int:
+    if args.state == "off":
+        return _torque_off(args, cfg, out)
     with _open_rig(cfg, args, f"torque {args.state}") as rig:
         rig.torque(args.state == "on")
     out.result({"torque": args.state, "servos": list(rig.ids), "exit_reason": "done"},
                f"torque {args.state} on servos {', '.join(map(str, rig.ids))}")
+    return EXIT_OK
+
+
+def _torque_off(args, cfg, out) -> int:
+    """Every servo that answers is released, whichever do not (controller.rig.release_torque); a
+    fault naming those that were not, and those that were."""
+    session = _session(cfg, args)
+    try:
+        try:
+            left = release_torque(session.cfg)
+        except BusError as exc:            # the port itself
+            raise bus_fault(exc, "torque off") from None
+        except ValueError as exc:
+            raise Fault(str(exc)) from None
+    finally:
+        session.close()
+    ids = {j.name: j.servo_id for j in session.cfg.joints}
+    released = [ids[name] for name, why in left.items() if why is None]
+    failed = {name: why for name, why in left.items() if why is not None}
+    if failed:
+        raise Fault(f"torque off: released {'servos ' + ', '.join(map(str, released)) if released else 'no servo'}; "
+                    "not released: " + "; ".join(f"joint {name!r} ({why})" for name, why in failed.items()))
+    out.result({"torque": "off", "servos": released, "exit_reason": "done"},
+               f"torque off on servos {', '.join(map(str, released))}")
     return EXIT_OK
