@@ -1,6 +1,9 @@
 """PX4 ULog attitude reader (pyulog): `vehicle_attitude.q`, body FRD -> earth NED, w first."""
 from __future__ import annotations
 
+import mmap
+import os
+import struct
 from pathlib import Path
 
 import numpy as np
@@ -17,15 +20,21 @@ def _cut_offset(path: Path) -> int | None:
     Walks the message headers (uint16 size, uint8 type) after the 16-byte file header; pyulog
     itself stops silently at a cut message.
     """
-    data = path.read_bytes()
-    pos, end = 16, len(data)
-    while pos < end:
-        if pos + 3 > end:
-            return pos  # a message header cut in two
-        following = pos + 3 + int.from_bytes(data[pos : pos + 2], "little")
-        if following > end:
-            return pos
-        pos = following
+    with path.open("rb") as fh:
+        end = os.fstat(fh.fileno()).st_size
+        if end <= 16:
+            return None
+        # mapped, not read: a flight's log of a gigabyte stays on disk (the headers are what is read)
+        with mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ) as data:
+            size = struct.Struct("<H").unpack_from
+            pos = 16
+            while pos < end:
+                if pos + 3 > end:
+                    return pos  # a message header cut in two
+                following = pos + 3 + size(data, pos)[0]
+                if following > end:
+                    return pos
+                pos = following
     return None
 
 
