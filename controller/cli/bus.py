@@ -6,9 +6,9 @@ from __future__ import annotations
 from contextlib import contextmanager
 
 from controller.cli.bringup import add_scan_all_options, cmd_scan_all
-from controller.cli.output import EXIT_OK, Fault
+from controller.cli.output import EXIT_FAULT, EXIT_OK, Fault
 from controller.cli.runs import bus_fault, command_errors, open_rig
-from controller.dynamixel import BusError, DynamixelBus
+from controller.dynamixel import BusCRCError, BusError, BusTimeout, DynamixelBus
 from controller.rig import release_torque
 from controller.session import Session
 
@@ -60,16 +60,48 @@ def cmd_scan(args, cfg, out) -> int:
             raise Fault(str(exc)) from None
         try:
             found = bus.scan()
+            unheard = _unheard(bus, session.cfg, found)
         except BusError as exc:
             raise bus_fault(exc, "scan") from None
         finally:
             bus.close()
     finally:
         session.close()
+    found = sorted(found, key=lambda s: s.id)
     rows = [{"id": s.id, "model": s.model_name, "model_number": s.model_number, "firmware": s.firmware} for s in found]
     human = "id  model         firmware\n" + "\n".join(f"{r['id']:<3d} {r['model']:<13s} {r['firmware']}" for r in rows)
-    out.result({"servos": rows, "exit_reason": "done"}, human if rows else "no servo answered")
+    lines = [f"servo {u['id']} (joint {u['joint']!r}): " + ("no reply" if u["reply"] == "none" else
+                                                              "corrupt reply (CRC mismatch)") for u in unheard]
+    data = {"servos": rows, "not_answering": unheard, "exit_reason": "done"}
+    corrupt = [u for u in unheard if u["reply"] == "corrupt"]
+    if corrupt:
+        data["exit_reason"] = "fault"
+        data["fault"] = (f"corrupt replies from servo(s) {', '.join(str(u['id']) for u in corrupt)} at "
+                         f"{session.cfg.bus.baudrate} bit/s: noise on the line (cable, termination, power), "
+                         "or servos at another speed (gimbal scan --all)")
+    out.result(data, "\n".join([human if rows else "no servo answered", *lines]))
+    if corrupt:
+        out.error(data["fault"])
+        return EXIT_FAULT
     return EXIT_OK
+
+
+def _unheard(bus, cfg, found) -> list[dict]:
+    """The config's joints whose servo the broadcast ping did not find, each pinged on its own:
+    {"id", "joint", "reply": "none" or "corrupt"} (a servo whose reply is corrupt was left out of
+    the list without a word, as if it were not there); a servo that answers now joins `found`."""
+    seen = {s.id for s in found}
+    out = []
+    for joint in cfg.joints:
+        if joint.servo_id in seen:
+            continue
+        try:
+            found.append(bus.ping(joint.servo_id))
+        except BusCRCError:
+            out.append({"id": joint.servo_id, "joint": joint.name, "reply": "corrupt"})
+        except BusTimeout:
+            out.append({"id": joint.servo_id, "joint": joint.name, "reply": "none"})
+    return out
 
 
 def cmd_status(args, cfg, out) -> int:
