@@ -6,6 +6,7 @@ import io
 import json
 import os
 import shutil
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -17,6 +18,7 @@ from controller.config import load_rig
 from sim.clock import WallClock
 from sim.desk import Desk
 from sim.emulator import Emulator
+from sim.servo import Servo
 
 
 # The emulator thread shares this process and a busy machine's CPU with the test: allow a status
@@ -174,3 +176,35 @@ def desk_process(project_root, tmp_path):
     for desk, log in started:
         desk.close()
         log.close()
+
+
+class PressesCtrlC(Servo):
+    """A servo on the desk; the person at it presses Ctrl-C the moment ``item`` is written to it
+    over the bus (once ``armed``)."""
+
+    def __init__(self, *args, item: str, **kwargs):
+        self.armed = False
+        self.item_name = item
+        super().__init__(*args, **kwargs)
+
+    def set(self, name, value):
+        super().set(name, value)
+        if self.armed and name == self.item_name:
+            self.armed = False
+            os.kill(os.getpid(), signal.SIGINT)
+
+
+class FallsSilentAfter(Servo):
+    """A servo that takes a write of ``item`` and then answers nothing but pings (its cable half
+    out), once ``armed``."""
+
+    def __init__(self, *args, item: str, **kwargs):
+        self.armed = False
+        self.item_name = item
+        super().__init__(*args, **kwargs)
+
+    def set(self, name, value):
+        super().set(name, value)
+        if self.armed and name == self.item_name:
+            self.armed = False
+            super().set("Status Return Level", 0)

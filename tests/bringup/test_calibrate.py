@@ -7,8 +7,6 @@ from __future__ import annotations
 
 import io
 import math
-import os
-import signal
 from dataclasses import replace
 
 import numpy as np
@@ -21,7 +19,9 @@ from controller.config import load_rig
 from controller.dynamixel import DynamixelBus
 from sim.clock import WallClock
 from sim.desk import Desk
-from sim.servo import IdealPlant, Servo
+from sim.servo import IdealPlant
+
+from .conftest import FallsSilentAfter, PressesCtrlC
 
 MODES = {"position": 3, "extended_position": 4}
 
@@ -233,21 +233,6 @@ def test_a_config_it_cannot_edit_is_refused_before_torque_goes_off(rig_copy, fac
     assert path.read_text() == before
 
 
-class PressesCtrlC(Servo):
-    """A servo on the desk; the person at it presses Ctrl-C the moment ``item`` is written to it
-    over the bus (once ``armed``)."""
-
-    def __init__(self, *args, item: str, **kwargs):
-        self.armed = False
-        self.item_name = item
-        super().__init__(*args, **kwargs)
-
-    def set(self, name, value):
-        super().set(name, value)
-        if self.armed and name == self.item_name:
-            self.armed = False
-            os.kill(os.getpid(), signal.SIGINT)
-
 
 def test_ctrl_c_while_writing_leaves_the_servo_and_the_config_agreeing(rig_copy, desk_bus, gimbal, camera):
     # (Ctrl-C right after roll's Homing Offset was written stopped before the config was: the
@@ -266,21 +251,6 @@ def test_ctrl_c_while_writing_leaves_the_servo_and_the_config_agreeing(rig_copy,
     assert (s.get("Min Position Limit"), s.get("Max Position Limit")) == (812, 1836)
     assert run.errors == ["gimbal: interrupted (Ctrl-C or SIGTERM)"]
 
-
-class FallsSilentAfter(Servo):
-    """A servo that takes a write of ``item`` and then answers nothing but pings (its cable half
-    out), once ``armed``."""
-
-    def __init__(self, *args, item: str, **kwargs):
-        self.armed = False
-        self.item_name = item
-        super().__init__(*args, **kwargs)
-
-    def set(self, name, value):
-        super().set(name, value)
-        if self.armed and name == self.item_name:
-            self.armed = False
-            super().set("Status Return Level", 0)
 
 
 def test_a_write_the_servo_took_but_never_confirmed_is_named_in_the_fault(rig_copy, desk_bus, gimbal):

@@ -4,8 +4,6 @@ that vanishes part way, nothing connected, bad options."""
 from __future__ import annotations
 
 import io
-import os
-import signal
 
 import pytest
 
@@ -15,6 +13,8 @@ from controller.dynamixel import DynamixelBus, ServoError
 from sim.clock import WallClock
 from sim.desk import Desk
 from sim.servo import IdealPlant, Servo
+
+from .conftest import FallsSilentAfter, PressesCtrlC
 
 EEPROM_ITEMS = ("ID", "Baud Rate", "Return Delay Time", "Drive Mode", "Operating Mode", "Protocol Type",
                 "Homing Offset", "Max Position Limit", "Min Position Limit")
@@ -209,21 +209,6 @@ def test_ids_with_protocol_2_only_is_refused_not_ignored(rig_copy, factory_desk,
     assert eeprom(d.desk.servos[0])["ID"] == 1 and eeprom(d.desk.servos[0])["Baud Rate"] == 1     # untouched
 
 
-class PressesCtrlC(Servo):
-    """A servo on the desk; the person at it presses Ctrl-C the moment ``item`` is written to it
-    over the bus (once ``armed``)."""
-
-    def __init__(self, *args, item: str, **kwargs):
-        self.armed = False
-        self.item_name = item
-        super().__init__(*args, **kwargs)
-
-    def set(self, name, value):
-        super().set(name, value)
-        if self.armed and name == self.item_name:
-            self.armed = False
-            os.kill(os.getpid(), signal.SIGINT)
-
 
 def test_ctrl_c_mid_setup_finishes_the_servo_then_stops(rig_copy, desk_bus, gimbal):
     # (Ctrl-C between two EEPROM writes left the servo half set up, at its old id and speed with
@@ -265,20 +250,6 @@ def test_a_write_that_does_not_read_back_names_the_joint(rig_copy, desk_bus, gim
     assert run.errors[0].startswith("gimbal: joint 'roll': servo 1: wrote Max Position Limit = 2560, it reads back 4095")
     assert "(written and verified before: Min Position Limit 1536" in run.errors[0]
 
-
-class FallsSilentAfter(Servo):
-    """A servo that takes a write of ``item`` and then answers nothing but pings, once ``armed``."""
-
-    def __init__(self, *args, item: str, **kwargs):
-        self.armed = False
-        self.item_name = item
-        super().__init__(*args, **kwargs)
-
-    def set(self, name, value):
-        super().set(name, value)
-        if self.armed and name == self.item_name:
-            self.armed = False
-            super().set("Status Return Level", 0)
 
 
 def test_a_write_the_servo_took_but_never_confirmed_is_named_in_the_fault(rig_copy, desk_bus, gimbal):
