@@ -13,6 +13,7 @@ The column names (``recording_columns``) are the CSV header's and the keys of
 """
 from __future__ import annotations
 
+import sys
 from typing import Sequence
 
 __all__ = ["TickRecorder", "Recording", "RecordingError", "recording_columns", "TEXT_COLUMNS", "JOINT_FIELDS"]
@@ -53,10 +54,30 @@ class TickRecorder:
     """A recording being written: :meth:`write` once per tick, :meth:`add_figures` for the run's
     figures (formats that hold them), :meth:`close` when done (idempotent). A context manager.
     Subclasses write rows as they come and reach the operating system at least every
-    ``flush_interval_s`` of wall time, so a crash loses at most about the last second."""
+    ``flush_interval_s`` of wall time, so a crash loses at most about the last second.
+
+    Once the file is open, writing it never raises: when the system refuses a write (a full disk,
+    a file too large, an I/O error) the recording stops there, what reached the file before stays
+    readable, ``error`` says so in one line naming the file, and that line is printed on stderr at
+    once. The run goes on: a recording must not end a moving rig's run without its safe stop (a
+    full disk once did, with "[Errno 27] File too large" and no file named; a live loop hung)."""
 
     path = None
     rows = 0
+    error: str | None = None
+
+    def _stop_recording(self, exc: OSError, t: float | None) -> None:
+        """Writing failed with `exc` at time `t` [s] (None: while finishing the file): keep the
+        reason in ``error`` and tell it on stderr, once."""
+        if self.error is not None:
+            return
+        when = "while finishing the file" if t is None else f"at t = {t:.3f} s"
+        self.error = (f"--record {self.path}: cannot write it ({exc.strerror or exc}) {when}: the recording "
+                      f"stops there; the ticks before, up to its last flush, are in the file")
+        try:
+            print(f"gimbal: {self.error}", file=sys.stderr, flush=True)
+        except (OSError, ValueError):
+            pass                # no stderr to tell: ``error`` still says it
 
     def write(self, *, t: float, phase: str, late: bool, cmd_theta, meas_theta, meas_velocity,
               current_ma, hw_error, target_q, meas_q, error_rad: float, pointing_error_rad: float,

@@ -27,7 +27,9 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import time
+from array import array
 from pathlib import Path
 from typing import Sequence
 
@@ -79,7 +81,7 @@ class McapRecorder(TickRecorder):
             self.path.parent.mkdir(parents=True, exist_ok=True)
             self._file = open(self.path, "wb")
         except OSError as exc:
-            raise OSError(f"{self.path}: cannot write the recording ({exc.strerror or exc})") from None
+            raise OSError(exc.errno, exc.strerror or str(exc), str(self.path)) from None     # (the file named)
         self._writer = Writer(self._file, chunk_size=CHUNK_BYTES, compression=CompressionType.ZSTD)
         self._writer.start(profile="", library=LIBRARY)
         w = self._writer
@@ -110,6 +112,19 @@ class McapRecorder(TickRecorder):
     def write(self, *, t: float, phase: str, late: bool, cmd_theta, meas_theta, meas_velocity,
               current_ma, hw_error, target_q, meas_q, error_rad: float, pointing_error_rad: float,
               margin_rad: float, departure: str = "") -> None:
+        if self.error is not None:
+            return                  # the recording stopped at a failed write (TickRecorder)
+        if self._closed:
+            raise RecordingError(f"{self.path}: the recording is closed; ticks come before close()")
+        try:
+            self._write(t, phase, late, cmd_theta, meas_theta, meas_velocity, current_ma, hw_error, target_q,
+                        meas_q, error_rad, pointing_error_rad, margin_rad, departure)
+        except OSError as exc:      # a full disk, a file too large: the chunks flushed before stay readable
+            self._stop_recording(exc, t)
+            self._abandon()
+
+    def _write(self, t, phase, late, cmd_theta, meas_theta, meas_velocity, current_ma, hw_error, target_q, meas_q,
+               error_rad, pointing_error_rad, margin_rad, departure) -> None:
         t_ns = max(0, int(round(float(t) * 1e9)))
         theta = np.asarray(meas_theta, dtype=float)
         if self._axes is not None and np.all(np.isfinite(theta)):
@@ -130,28 +145,63 @@ class McapRecorder(TickRecorder):
         self._last_ns = t_ns
         if time.monotonic() - self._last_flush >= self.flush_interval_s:
             self._writer.flush()
+            _sync(self._file)
             self._last_flush = time.monotonic()
 
     def add_figures(self, figures: dict) -> None:
         """The run's figures as one /run/figures message at the last tick's time, and as text
         in the "figures" metadata record."""
+        if self.error is not None:
+            return                  # the recording stopped at a failed write: nothing more goes in
         if self._closed:
             raise RecordingError(f"{self.path}: the recording is closed; figures come before close()")
         clean = json.loads(json.dumps(_nulls(figures), default=str))
-        self._writer.add_message(channel_id=self._figures, log_time=self._last_ns, publish_time=self._last_ns,
-                                 sequence=0, data=json.dumps(clean).encode())
-        self._writer.add_metadata("figures", {k: json.dumps(v) if not isinstance(v, str) else v
-                                              for k, v in clean.items()})
+        try:
+            self._writer.add_message(channel_id=self._figures, log_time=self._last_ns, publish_time=self._last_ns,
+                                     sequence=0, data=json.dumps(clean).encode())
+            self._writer.add_metadata("figures", {k: json.dumps(v) if not isinstance(v, str) else v
+                                                  for k, v in clean.items()})
+        except OSError as exc:
+            self._stop_recording(exc, None)
+            self._abandon()
 
     def close(self) -> None:
         """Write the summary and index and close (safe to call more than once)."""
         if self._closed:
             return
         self._closed = True
+        if self.error is not None:
+            return                  # closed when the write failed
         try:
             self._writer.finish()
+            _sync(self._file)
+        except OSError as exc:      # no room for the summary: the chunks before it still read
+            self._stop_recording(exc, None)
         finally:
-            self._file.close()
+            _close_quietly(self._file)
+
+    def _abandon(self) -> None:
+        """After a failed write: no more records (the writer's state is past what the file holds)."""
+        self._closed = True
+        _close_quietly(self._file)
+
+
+def _sync(file) -> None:
+    """What was written, to the operating system (OSError when it refuses) and onto the disk (as
+    the CSV recorder does; not every file can)."""
+    file.flush()
+    try:
+        os.fsync(file.fileno())
+    except OSError:
+        pass
+
+
+def _close_quietly(file) -> None:
+    """Close `file`; what its buffer still held is lost when the system refuses it."""
+    try:
+        file.close()
+    except OSError:
+        pass
 
 
 def _nulls(value):
@@ -165,12 +215,12 @@ def _nulls(value):
     return value
 
 
-def _mcap_messages(path):
-    """({channel id: topic}, [Message], notes) of the MCAP at `path`, reading every chunk that is
-    whole: a chunk that does not decompress or fails its CRC is skipped (a note), and where the
-    record stream itself breaks (a cut file, a damaged length) the chunks the summary indexes
-    beyond that point are still read. RecordingError when not even the header can be read."""
-    import os
+def _mcap_messages(path, sink):
+    """Each Message of the MCAP at `path`, as it is read, to ``sink(message, topic)`` (topic None
+    where its channel record was lost), reading every chunk that is whole: a chunk that does not
+    decompress or fails its CRC is skipped (a note), and where the record stream itself breaks (a
+    cut file, a damaged length) the chunks the summary indexes beyond that point are still read.
+    Returns the notes. RecordingError when not even the header can be read."""
     import struct
 
     import zstandard
@@ -183,7 +233,6 @@ def _mcap_messages(path):
               IndexError, KeyError, TypeError)        # what a cut or corrupt file raises
     size = os.path.getsize(path)
     channels: dict[int, str] = {}
-    messages: list = []
     notes: list[str] = []
     read_at: set[int] = set()
 
@@ -192,7 +241,7 @@ def _mcap_messages(path):
             if isinstance(r, Channel):
                 channels.setdefault(r.id, r.topic)
             elif isinstance(r, Message):
-                messages.append(r)
+                sink(r, channels.get(r.channel_id))
 
     def take_chunk(chunk, offset: int) -> None:
         read_at.add(offset)
@@ -224,7 +273,7 @@ def _mcap_messages(path):
             else:
                 take([record])
         if stop is None:
-            return channels, messages, notes
+            return notes
         try:
             summary = SeekingReader(f, record_size_limit=size).get_summary()
         except broken:
@@ -266,7 +315,7 @@ def _mcap_messages(path):
                          "read up to there")
         else:
             notes.append(f"{path}: damaged at byte {offset} of {size}; nothing whole after it")
-    return channels, messages, notes
+    return notes
 
 
 def _topic_of(data) -> str | None:
@@ -290,66 +339,111 @@ def read_mcap_recording(path, figures: bool = False):
     skipped and the chunks after it are read (each loss a line in ``notes``). With
     ``figures=True``, returns (columns, figures dict or None). RecordingError naming the file when
     it is not a recording of ours or no tick of it can be read."""
-    channels, messages, notes = _mcap_messages(path)
-    ticks: dict[int, dict] = {}
-    run_figures = None
+    ticks: dict[int, dict] = {}         # sequence -> {topic: message} until the tick is whole
     wanted = {"/joint_states", "/tracking", "/tf/payload", "/tf/payload_target", "/run/figures"}
-    garbled = bad_ticks = 0
-    for message in messages:
-        topic = channels.get(message.channel_id)
+    rows = _Rows()
+
+    def take(message, topic) -> None:
         if topic is not None and topic not in wanted:
-            continue
+            return
         try:
             data = json.loads(message.data)
         except ValueError:
-            garbled += 1
-            continue
+            rows.garbled += 1
+            return
         if topic is None:                       # its channel record was in a damaged chunk
             topic = _topic_of(data)
             if topic not in wanted:
-                continue
+                return
         if topic == "/run/figures":
-            run_figures = data
-            continue
+            rows.figures = data
+            return
         tick = ticks.setdefault(message.sequence, {"t_ns": message.log_time})
         tick[topic] = data
-    complete = [ticks[k] for k in sorted(ticks) if len(ticks[k]) == 5]
-    if not complete:
+        if len(tick) == 5:                      # whole: a row now, so that memory holds rows, not messages
+            rows.add(message.sequence, ticks.pop(message.sequence))
+
+    notes = _mcap_messages(path, take)
+    if not rows.sequence:
         if notes:
             why = "; ".join(n.removeprefix(f"{path}: ").removesuffix(": read up to there") for n in notes)
             raise RecordingError(f"{path}: no whole tick can be read ({why})")
         raise RecordingError(f"{path}: no ticks (not a gimbal recording: no /joint_states and /tracking)")
-    first = complete[0]["/joint_states"]
-    names = first.get("name") if isinstance(first, dict) else None
-    if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
+    if rows.columns is None:
         raise RecordingError(f"{path}: /joint_states names no joints (not a gimbal recording)")
-    columns = recording_columns(names)
-    out: dict[str, list] = {c: [] for c in columns}
+    if rows.garbled or rows.bad:
+        notes.append(f"{path}: {rows.garbled + rows.bad} garbled message(s) or tick(s) skipped")
+    result = Recording(rows.arrays(), notes)
+    run_figures = rows.figures
+    return (result, run_figures) if figures else result
 
+
+class _Rows:
+    """The ticks of an MCAP as the CSV's columns, growing a row per whole tick: floats in
+    array('d') (8 bytes each), one string object per distinct phase or departure."""
+
+    def __init__(self):
+        self.sequence = array("q")
+        self.names = self.columns = None
+        self.values: dict[str, array] = {}
+        self.texts: dict[str, list] = {}
+        self.strings: dict[str, str] = {}
+        self.garbled = self.bad = 0
+        self.figures = None
+
+    def add(self, sequence: int, tick: dict) -> None:
+        if self.names is None:                  # the first whole tick names the joints
+            first = tick["/joint_states"]
+            names = first.get("name") if isinstance(first, dict) else None
+            self.names = names
+            if isinstance(names, list) and all(isinstance(n, str) for n in names):
+                self.columns = recording_columns(names)
+                self.values = {c: array("d") for c in self.columns if c not in TEXT_COLUMNS}
+                self.texts = {c: [] for c in self.columns if c in TEXT_COLUMNS}
+        if self.columns is None:
+            self.sequence.append(sequence)
+            return
+        row = _row_of(tick)
+        if row is None or len(row) != len(self.columns) or tick["/joint_states"].get("name") != self.names:
+            self.bad += 1
+            return
+        self.sequence.append(sequence)
+        for c, v in zip(self.columns, row):
+            if c in self.texts:
+                self.texts[c].append(self.strings.setdefault(v, v))
+            else:
+                self.values[c].append(v)
+
+    def arrays(self) -> dict:
+        """{column: array}, rows in sequence order."""
+        order = np.argsort(np.frombuffer(self.sequence, dtype=np.int64), kind="stable")
+        ordered = bool(np.all(order == np.arange(len(order))))
+        out = {}
+        for c in self.columns:
+            if c in self.texts:
+                v = np.array(self.texts[c])
+            else:
+                v = np.frombuffer(self.values.pop(c), dtype=float)
+            out[c] = v if ordered else v[order]
+        return out
+
+
+def _row_of(tick: dict) -> list | None:
+    """One whole tick as a row of the CSV's columns (None when a field is missing or garbled)."""
     def deg(values):
         return [math.degrees(v) if v is not None else math.nan for v in values]
 
     def num(v):
         return math.nan if v is None else float(v)
 
-    for tick in complete:
-        try:
-            js, tr = tick["/joint_states"], tick["/tracking"]
-            tq, mq = tick["/tf/payload_target"]["rotation"], tick["/tf/payload"]["rotation"]
-            row = [tick["t_ns"] * 1e-9, str(tr["phase"]), str(tr["departure"]), float(tr["late"])]
-            row += deg(js["commanded_position_rad"]) + deg(js["position_rad"]) + deg(js["velocity_rad_s"])
-            row += [num(v) for v in js["current_ma"]] + [float(v) for v in js["hardware_error"]]
-            row += [float(tq[c]) for c in "wxyz"] + [float(mq[c]) for c in "wxyz"]
-            row += [num(tr["error_deg"]), num(tr["pointing_error_deg"]), num(tr["margin_deg"])]
-        except (KeyError, TypeError, ValueError, AttributeError):
-            row = None
-        if row is None or len(row) != len(columns) or js.get("name") != names:
-            bad_ticks += 1
-            continue
-        for c, v in zip(columns, row):
-            out[c].append(v)
-    if garbled or bad_ticks:
-        notes.append(f"{path}: {garbled + bad_ticks} garbled message(s) or tick(s) skipped")
-    result = Recording({c: np.array(v) if c in TEXT_COLUMNS else np.array(v, dtype=float) for c, v in out.items()},
-                       notes)
-    return (result, run_figures) if figures else result
+    try:
+        js, tr = tick["/joint_states"], tick["/tracking"]
+        tq, mq = tick["/tf/payload_target"]["rotation"], tick["/tf/payload"]["rotation"]
+        row = [tick["t_ns"] * 1e-9, str(tr["phase"]), str(tr["departure"]), float(tr["late"])]
+        row += deg(js["commanded_position_rad"]) + deg(js["position_rad"]) + deg(js["velocity_rad_s"])
+        row += [num(v) for v in js["current_ma"]] + [float(v) for v in js["hardware_error"]]
+        row += [float(tq[c]) for c in "wxyz"] + [float(mq[c]) for c in "wxyz"]
+        row += [num(tr["error_deg"]), num(tr["pointing_error_deg"]), num(tr["margin_deg"])]
+    except (KeyError, TypeError, ValueError, AttributeError, OverflowError):
+        return None
+    return row
