@@ -15,6 +15,7 @@ import dataclasses
 import importlib.metadata
 import math
 import signal
+import sys
 import threading
 from pathlib import Path
 
@@ -176,6 +177,8 @@ def play(session: Session, segments, *, record=None, render=None, progress=None,
         if recorder is not None:
             with finishing():
                 recorder.close()
+    if recorder is not None:
+        res.recording_error = recorder.error       # (the run went on; the file holds the ticks before)
     return res
 
 
@@ -191,7 +194,12 @@ class _CloseLater:
         if self.recorder is not None:
             self.recorder.write(**tick)
         for watcher in self.watch:
-            watcher.write(**tick)
+            try:
+                watcher.write(**tick)
+            except Exception as exc:          # (a page showing the run must not end it, nor its recording)
+                self.watch = tuple(w for w in self.watch if w is not watcher)
+                print(f"gimbal: stopped showing the run to {type(watcher).__name__}: it failed "
+                      f"({type(exc).__name__}: {' '.join(str(exc).split())[:200]})", file=sys.stderr, flush=True)
 
     def close(self) -> None:
         pass

@@ -48,8 +48,19 @@ STOP_MAX_BUS_FAILURES = 3     # consecutive failed goals during a stop before gi
 # How a run ends: done; interrupted (Ctrl-C, stop request); servo_error (a servo's error number or
 # hardware Alert); timeout (a servo did not answer); bus_error (corrupt replies, a failed transfer);
 # port_lost (the port failed while open: unplugged, the simulator ended); port_unavailable (the
-# port could not be opened: before anything moved).
-EXIT_REASONS = ("done", "interrupted", "servo_error", "timeout", "bus_error", "port_lost", "port_unavailable")
+# port could not be opened: before anything moved); recording_failed (the recorder, or what watches
+# the ticks, failed other than by a refused write: the run stops safely).
+EXIT_REASONS = ("done", "interrupted", "servo_error", "timeout", "bus_error", "port_lost", "port_unavailable",
+                "recording_failed")
+
+
+class _RecordingFailed(Exception):
+    """The recorder raised (its cause): the run ends as recording_failed, with its safe stop."""
+
+
+def _failure(exc: _RecordingFailed) -> str:
+    cause = exc.__cause__
+    return f"the recording failed ({type(cause).__name__}: {' '.join(str(cause).split())[:200]})"
 
 
 def exit_reason_of(exc: BusError) -> str:
@@ -170,7 +181,8 @@ class StreamResult:
     Scalars: exit_reason (EXIT_REASONS), fault (message or ""), ticks, late_ticks, skipped_ticks,
     p99_tick_s / max_tick_s (time spent in a tick's work, on the monotonic clock),
     stop_ticks, stopped_within_limits (the safe stop was sent and stayed inside the limits; False
-    when the port was lost, as no stop could be sent), torque_off.
+    when the port was lost, as no stop could be sent), torque_off, recording_error (the one line
+    of a recording that stopped part way, controller.recording.TickRecorder.error; None).
     """
 
     exit_reason: str = "done"
@@ -195,6 +207,7 @@ class StreamResult:
     stopped_within_limits: bool = True
     torque_off: bool = False
     goals_sent: int = 0
+    recording_error: str | None = None
 
     def mask(self, phases: Sequence[str] | None = None) -> np.ndarray:
         """Ticks whose phase is one of ``phases`` (all ticks if None)."""
@@ -354,11 +367,13 @@ class Streamer:
         res = StreamResult()
         rows: dict[str, list] = {k: [] for k in ("t", "phase", "cmd", "meas", "tq", "mq", "late", "departure")}
         work_ns: list[int] = []
+        self._failed_recorder = None
         try:
             self._play(res, rows, work_ns)
         finally:
-            if self.recorder is not None:
-                self.recorder.close()         # flushed up to the last tick, whatever ended the run
+            for recorder in (self.recorder, self._failed_recorder):
+                if recorder is not None:
+                    recorder.close()          # flushed up to the last tick, whatever ended the run
         return res
 
     def _fault(self, res: StreamResult, exc: BusError) -> None:
@@ -428,6 +443,11 @@ class Streamer:
             except KeyboardInterrupt:
                 res.exit_reason, res.fault = "interrupted", "stopped by Ctrl-C"
                 next_k = k + 1
+            except _RecordingFailed as exc:
+                # (an error of the recorder's, not the bus's, once ended the run without its safe stop)
+                next_k = k + 1
+                if res.exit_reason == "done":           # (else a bus fault came first: its reason stays)
+                    res.exit_reason, res.fault = "recording_failed", _failure(exc)
             if res.exit_reason != "done":
                 self._safe_stop(res, rows, t0, next_k, next_k - k_cmd, last_cmd, last_cmd_dot)
         if self.progress is not None and res.exit_reason == "done":
@@ -451,13 +471,17 @@ class Streamer:
         if self.recorder is not None:
             err = float(angle_between(tq, mq))
             point = self._pointing(tq, mq)
-            self.recorder.write(
-                t=t, phase=phase, departure=departure, late=late, cmd_theta=cmd, meas_theta=meas_theta,
-                meas_velocity=fb.velocity if fb is not None else np.full(3, np.nan),
-                current_ma=fb.current_ma if fb is not None else np.full(3, np.nan),
-                hw_error=fb.hardware_error if fb is not None else np.zeros(3, dtype=int),
-                target_q=tq, meas_q=mq, error_rad=err, pointing_error_rad=float(point),
-                margin_rad=float(self.gimbal.singularity_margin(meas_theta)))
+            try:
+                self.recorder.write(
+                    t=t, phase=phase, departure=departure, late=late, cmd_theta=cmd, meas_theta=meas_theta,
+                    meas_velocity=fb.velocity if fb is not None else np.full(3, np.nan),
+                    current_ma=fb.current_ma if fb is not None else np.full(3, np.nan),
+                    hw_error=fb.hardware_error if fb is not None else np.zeros(3, dtype=int),
+                    target_q=tq, meas_q=mq, error_rad=err, pointing_error_rad=float(point),
+                    margin_rad=float(self.gimbal.singularity_margin(meas_theta)))
+            except Exception as exc:          # (a refused write it takes itself: controller.recording)
+                self._failed_recorder, self.recorder = self.recorder, None     # no more rows, closed at the end
+                raise _RecordingFailed() from exc
 
     def _pointing(self, tq, mq):
         if self._boresight is None:
@@ -512,7 +536,10 @@ class Streamer:
                     try:
                         fb = self.rig.read(allow_alert=True)
                         want = ramp[min(offset + j, len(ramp) - 1)]   # the desired joints at this slot
-                        self._row(rows, slot - t0, "stop", want, fb.theta, k + j, False, fb)
+                        try:
+                            self._row(rows, slot - t0, "stop", want, fb.theta, k + j, False, fb)
+                        except _RecordingFailed as exc:             # the stop goes on, unrecorded
+                            res.fault = f"{res.fault}; then {_failure(exc)}"
                     except PortError as exc:
                         ok = self._lost_in_stop(res, exc)
                         break

@@ -154,10 +154,11 @@ def _serve(args, controller, json_server, conn, stop, out, web=None) -> int:
         elif conn is not None:
             conn.close()
         final = controller.close()
-    return _finish(args, final, fault, controller.fault_kind, controller.stopped_safely, out)
+    return _finish(args, final, fault, controller.fault_kind, controller.stopped_safely, out,
+                   controller.recording_error)
 
 
-def _finish(args, final, fault, kind, safe, out) -> int:
+def _finish(args, final, fault, kind, safe, out, recording_error=None) -> int:
     """The run's figures (human, or one JSON object: exit_reason as `gimbal` commands give it, and
     "fault" on a fault), the one line on stderr, the exit status."""
     reason = ("fault" if kind in ("", "internal") else kind) if fault else "interrupted"
@@ -166,6 +167,8 @@ def _finish(args, final, fault, kind, safe, out) -> int:
                "counters": dict(final.counters) if final else {}}
     if args.record:
         figures["recording"] = str(args.record)
+    if recording_error:                 # (said on stderr when it happened)
+        figures["not_written"] = [recording_error]
     if fault:
         figures["fault"] = fault
     figures["stopped_safely"] = safe

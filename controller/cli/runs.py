@@ -121,10 +121,12 @@ def finish_run(cfg, args, res, phases, trajs, dropped, plan_report, out: Output,
                 figures["report"] = str(args.report)
     if getattr(args, "record", None):
         figures["recording"] = str(args.record)
-    if problems:
-        figures["not_written"] = list(problems)
+    lost = [res.recording_error] if res.recording_error else []   # (said on stderr when it happened)
+    if problems or lost:
+        figures["not_written"] = [*lost, *problems]
     print_run(figures, out, extra)
-    return outputs_lost(problems, out, end_of_run(res, out))
+    code = outputs_lost(problems, out, end_of_run(res, out))
+    return max(code, 1) if lost else code
 
 
 def outputs_lost(problems, out: Output, code: int) -> int:

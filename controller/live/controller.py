@@ -193,6 +193,12 @@ class RigController:
         return self._loop.fault
 
     @property
+    def recording_error(self) -> str | None:
+        """The one line of a recording that stopped part way (a full disk: the rig went on, the
+        file holds the ticks before; controller.recording.TickRecorder.error), or None."""
+        return getattr(self._loop.recorder, "error", None)
+
+    @property
     def stopped_safely(self) -> bool:
         """False when a safe stop could not send its goals (the bus took none: the servos keep
         their last goal), True otherwise."""
