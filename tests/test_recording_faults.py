@@ -118,6 +118,16 @@ def test_a_recording_that_cannot_be_started_names_its_file(tmp_path):
         stdout, err)
 
 
+def _read_measured(path):
+    """(read_recording(path), the peak of Python's memory while it read, bytes)."""
+    tracemalloc.start()
+    try:
+        data = read_recording(path)
+        return data, tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+
+
 def test_reading_a_large_csv_recording_takes_memory_of_about_its_columns(tmp_path):
     """(a 200 MB recording took 3.4 GB: every row held as Python strings)"""
     path = tmp_path / "large.csv"
@@ -130,12 +140,7 @@ def test_reading_a_large_csv_recording_takes_memory_of_about_its_columns(tmp_pat
                       hw_error=[0, 0, k % 3], target_q=[1, 0, 0, 0], meas_q=[0.5, 0.5, 0.5, 0.5], error_rad=0.01,
                       pointing_error_rad=math.nan, margin_rad=1.0)
     size = path.stat().st_size
-    tracemalloc.start()
-    try:
-        data = read_recording(path)
-        peak = tracemalloc.get_traced_memory()[1]
-    finally:
-        tracemalloc.stop()
+    data, peak = _read_measured(path)
     assert len(data["t_s"]) == 60_000 and data.notes == []
     assert list(data["phase"][:8]) == ["stop"] + ["replay"] * 6 + ["stop"]
     assert data["late"][11] == 1.0 and data["roll_hw_error"][5] == 2.0 and np.isnan(data["pointing_error_deg"]).all()
@@ -158,12 +163,7 @@ def test_reading_a_large_mcap_recording_takes_memory_of_about_its_columns(tmp_pa
                       target_q=[1, 0, 0, 0], meas_q=[0.5, 0.5, 0.5, 0.5], error_rad=0.01, pointing_error_rad=0.02,
                       margin_rad=1.0, departure="unwind" if k % 5 == 0 else "")
     size = path.stat().st_size
-    tracemalloc.start()
-    try:
-        data = read_recording(path)
-        peak = tracemalloc.get_traced_memory()[1]
-    finally:
-        tracemalloc.stop()
+    data, peak = _read_measured(path)
     assert len(data["t_s"]) == n and data.notes == []
     np.testing.assert_allclose(data["t_s"], np.arange(n) * 0.005, atol=1e-9)
     assert list(data["departure"][:6]) == ["unwind", "", "", "", "", "unwind"]
