@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
+import re
 import stat
 import tomllib
 from dataclasses import dataclass
@@ -19,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from controller.dynamixel.control_table import model_by_name
 from controller.kinematics import Gimbal, GimbalError
 from controller.planner.limits import Limits
 from controller.rotation import quat_from_euler
@@ -28,6 +30,8 @@ __all__ = ["ConfigError", "BusConfig", "JointConfig", "RigConfig", "load_rig", "
            "TIMEOUT_MS_RANGE", "RATE_HZ_RANGE", "VELOCITY_DPS_RANGE", "ACCELERATION_DPS2_RANGE", "JERK_DPS3_RANGE"]
 
 TICKS_PER_TURN = 4096
+# TOML integers are 64-bit signed (toml.io, Integer); tomllib does not enforce it.
+INT64_MIN, INT64_MAX = -(2 ** 63), 2 ** 63 - 1
 # Dynamixel X-series extended position mode range [ticks] (e-manual, Operating Mode 4).
 EXTENDED_POSITION_TICKS = 1_048_575
 # Baud rates an X-series servo can be set to (e-manual, Baud Rate (8)) [bit/s].
@@ -98,7 +102,7 @@ class JointConfig:
     name: str
     axis: np.ndarray  # (3,) unit vector, base frame, zero pose
     servo_id: int
-    servo_model: str  # e.g. "XM430-W350"
+    servo_model: str  # e.g. "XM430-W350": a model of 4096 ticks a turn with an Operating Mode (X series, MX 2.0)
     operating_mode: str  # "position" | "extended_position"
     sign: int  # +1 or -1: servo ticks increase with (+1) or against (-1) the joint angle
     zero_ticks: int  # servo position [ticks] at joint angle 0
@@ -188,6 +192,7 @@ class _Reader:
         if not self._present(key, default):
             return default
         value = self.table[key]
+        self._plain(key, value)
         if kind is float and isinstance(value, int) and not isinstance(value, bool):
             value = float(value)
         if kind is bool and not isinstance(value, bool) or kind is not bool and isinstance(value, bool) or not isinstance(value, kind):
@@ -204,6 +209,9 @@ class _Reader:
         if not self._present(key, default):
             return default
         value = self.table[key]
+        for v in value if isinstance(value, list) else ():
+            if isinstance(v, int):
+                self._plain(key, v)     # an integer past 64 bits, which no float holds
         if (
             not isinstance(value, list)
             or len(value) != n
@@ -211,6 +219,17 @@ class _Reader:
         ):
             raise self.error(key, f"expected a list of {n} finite numbers, got {value!r}")
         return np.array(value, dtype=np.float64)
+
+    def _plain(self, key: str, value) -> None:
+        """Refuse what no setting can be: an integer past TOML's 64-bit range (tomllib reads any
+        number of digits; past a float's range it would not convert), or text of more than one
+        line or with control characters (every string a config holds is a name, a path or a
+        keyword, and each is printed in one-line messages and CSV headers)."""
+        if isinstance(value, int) and not isinstance(value, bool) and not INT64_MIN <= value <= INT64_MAX:
+            raise self.error(key, f"integer of {len(str(abs(value)))} digits is beyond TOML's 64-bit integers "
+                                  f"({INT64_MIN}..{INT64_MAX})")
+        if isinstance(value, str) and any(ord(c) < 0x20 or 0x7F <= ord(c) < 0xA0 for c in value):
+            raise self.error(key, f"must be one line of text without control characters, got {value!r}")
 
     def direction(self, key: str, default: Any = ...):
         """A (3,) unit vector from a list of 3 finite numbers of any size (a direction of huge or
@@ -244,6 +263,15 @@ class _Reader:
 
 def _kind_name(kind) -> str:
     return {str: "a string", int: "an integer", float: "a number", bool: "true or false"}.get(kind, kind.__name__)
+
+
+def _trimmed(what: str):
+    """A check: a non-empty name or path without spaces around it (" sim" is no port "sim")."""
+    def check(v):
+        if not v.strip():
+            return f"must not be empty ({what})"
+        return None if v == v.strip() else f"has spaces around it: {v!r} ({what})"
+    return check
 
 
 def _positive(v):
@@ -289,9 +317,18 @@ def _read_config_text(path: Path) -> str:
             raw = f.read(MAX_CONFIG_BYTES + 1)
         if len(raw) > MAX_CONFIG_BYTES:              # it grew since the stat
             raise ConfigError(f"{path}: config file is {cap}")
-        text = raw.decode("utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
+    except OSError as exc:
         raise ConfigError(f"{path}: cannot read config file ({exc})") from None
+    try:
+        # A UTF-8 byte-order mark (as Windows editors save) is no part of the text.
+        raw = raw.removeprefix(b"\xef\xbb\xbf")
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line_start = raw.rfind(b"\n", 0, exc.start) + 1
+        line = raw.count(b"\n", 0, exc.start) + 1
+        column = len(raw[line_start:exc.start].decode("utf-8")) + 1      # in characters, as TOML errors count
+        raise ConfigError(f"{path}: not UTF-8 text (byte 0x{raw[exc.start]:02x} at line {line}, column {column}); "
+                          "a config is a TOML file, saved as UTF-8") from None
     if not text.strip():
         raise ConfigError(f"{path}: config file is empty")
     # Universal newlines, as Path.read_text gives them (a CRLF file parses the same).
@@ -317,12 +354,12 @@ def rig_from_dict(data: dict, path) -> RigConfig:
     source = str(path)
     top = _Reader(source, data)
     name = top.get("name", str, check=lambda v: None if v.strip() else "must not be empty")
-    model = top.get("model", str)
+    model = top.get("model", str, check=_trimmed("the MJCF file of the rig"))
     model_path = _resolve_model(path, model, top)
 
     bus_r = top.table_of("bus")
     bus = BusConfig(
-        port=bus_r.get("port", str, check=lambda v: None if v.strip() else "must not be empty"),
+        port=bus_r.get("port", str, check=_trimmed('"sim" or a serial device')),
         baudrate=bus_r.get("baudrate", int, check=_baudrate),
         timeout_ms=bus_r.get("timeout_ms", float, 20.0, check=_within(*TIMEOUT_MS_RANGE, "ms")),
         retries=bus_r.get("retries", int, 2, check=lambda v: None if 0 <= v <= 10 else f"must be 0..10, got {v}"),
@@ -424,17 +461,40 @@ def _resolve_model(config_path: Path, model: str, top: _Reader) -> Path:
     return base.parent / candidate
 
 
+def _joint_name(v: str):
+    """A joint name is a word: it heads CSV columns (`yaw_rad`) and is quoted in messages."""
+    if not v.strip():
+        return "must not be empty"
+    if not re.fullmatch(r"[\w-]+", v):
+        return f"must be one word of letters, digits, '_' or '-' (it names CSV columns), got {v!r}"
+    return None
+
+
+def _servo_model(v: str, models: dict[str, int]):
+    """None if model `v` is one this controller can drive: a Protocol 2.0 servo with an Operating
+    Mode (position / extended position) and the 4096 ticks a turn that the joints' tick <-> radian
+    conversion (and Rig.enable's position limits) use; else why not."""
+    if v.upper() not in models:
+        return f"unknown servo model {v!r} (known: e.g. XM430-W350, XL430-W250)"
+    table = model_by_name(v)
+    if not table.has("Operating Mode"):
+        return f"{table.name} has no Operating Mode to set position control (supported: X series and MX 2.0 servos)"
+    if table.ticks_per_turn != TICKS_PER_TURN:
+        return (f"{table.name} turns {table.ticks_per_turn} ticks a revolution; joints here take {TICKS_PER_TURN} "
+                f"(supported: X series and MX 2.0 servos)")
+    return None
+
+
 def _joint(r: _Reader, models: dict[str, int]) -> JointConfig:
-    name = r.get("name", str, check=lambda v: None if v.strip() else "must not be empty")
+    name = r.get("name", str, check=_joint_name)
     axis = r.direction("axis")
     servo_id = r.get("servo_id", int, check=lambda v: None if 0 <= v <= 252 else f"must be a Dynamixel id 0..252, got {v}")
-    servo_model = r.get(
-        "servo_model", str,
-        check=lambda v: None if v.upper() in models else f"unknown servo model {v!r} (known: e.g. XM430-W350, XL430-W250)",
-    ).upper()
+    servo_model = r.get("servo_model", str, check=lambda v: _servo_model(v, models)).upper()
     mode = r.get("operating_mode", str, "position", check=lambda v: None if v in OPERATING_MODES else f"expected one of {OPERATING_MODES}, got {v!r}")
     sign = r.get("sign", int, 1, check=lambda v: None if v in (1, -1) else f"must be 1 or -1, got {v}")
-    zero = r.get("zero_ticks", int, 2048)
+    span = (0, TICKS_PER_TURN - 1) if mode == "position" else (-EXTENDED_POSITION_TICKS, EXTENDED_POSITION_TICKS)
+    zero = r.get("zero_ticks", int, 2048, check=lambda v: None if span[0] <= v <= span[1] else
+                 f"{v} is outside {mode} mode's {span[0]}..{span[1]} ticks")
     lim_deg = r.vector("limits_deg", 2)
     if lim_deg[0] >= lim_deg[1]:
         raise r.error("limits_deg", f"low {lim_deg[0]:g} must be below high {lim_deg[1]:g}")
@@ -454,7 +514,6 @@ def _joint(r: _Reader, models: dict[str, int]) -> JointConfig:
     # The limits must map to ticks the servo's operating mode can reach.
     with np.errstate(over="ignore"):      # limits of 1e308 deg need ticks past any float: inf, refused below
         ticks = sorted(zero + sign * lim_deg * TICKS_PER_TURN / 360.0)
-    span = (0, TICKS_PER_TURN - 1) if mode == "position" else (-EXTENDED_POSITION_TICKS, EXTENDED_POSITION_TICKS)
     if ticks[0] < span[0] or ticks[1] > span[1]:
         hint = '; use operating_mode = "extended_position"' if mode == "position" else ""
         raise r.error(
