@@ -3,7 +3,8 @@
 Any Dynamixel program opens the pty's slave device as if it were a U2D2: our DynamixelBus, the
 raw dynamixel-sdk, a user's script. Byte-level behaviour follows the ROBOTIS e-manual: framing,
 stuffing both ways, CRC-16, status packets and error byte, broadcast rules, Status Return Level,
-Return Delay Time. Packets with a bad CRC (or an unstuffed FF FF FD inside) are ignored.
+Return Delay Time. Packets with a bad CRC (or an unstuffed FF FF FD inside) are ignored. A
+host that does not read loses replies (an overrun); it never stalls the bus (_write_out).
 
 Fast Sync/Bulk Read replies are one packet (ID 0xFE) holding, per servo, ``ERR ID DATA`` and,
 between servos, a CRC of the packet so far; the last servo's part ends with the packet CRC.
@@ -64,6 +65,7 @@ from sim.shell import LinkError, link_problem, linked, stop_on_signal
 
 __all__ = ["Emulator", "servos_from_config", "main"]
 
+OVERRUN_PATIENCE_S = 0.5          # how long a reply waits for a host that does not read [s]
 # Baud Rate register value per bit rate (e-manual, X series).
 BAUD_REGISTER = {9600: 0, 57600: 1, 115200: 2, 1_000_000: 3, 2_000_000: 4, 3_000_000: 5,
                  4_000_000: 6, 4_500_000: 7}
@@ -122,6 +124,7 @@ class Emulator(DeskBus):
         self.replies_sent = 0
         self.last_error: str = ""
         self._bus_free = 0.0
+        self._overrun = False             # the host's receive buffer was found full (_write_out)
 
     # ---- life cycle ---------------------------------------------------------------------------
     def start(self) -> str:
@@ -131,6 +134,7 @@ class Emulator(DeskBus):
         self._master, self._slave = os.openpty()
         tty.setraw(self._slave)          # no echo, no line discipline: bytes pass as they are
         tty.setraw(self._master)
+        os.set_blocking(self._master, False)     # see _write_out
         self.port = os.ttyname(self._slave)
         self._wake_r, self._wake_w = os.pipe()
         self._stop.clear()
@@ -308,13 +312,25 @@ class Emulator(DeskBus):
             if self.wire_timing:
                 t = t + (servo.return_delay_s if servo is not None else 0.0) + len(data) * self.byte_time_s
                 self._wait_until(t)
-            view = memoryview(data)
-            while view:
-                n = os.write(self._master, view)
-                view = view[n:]
+            self._write_out(data)
             self.replies_sent += 1
         if self.wire_timing:
             self._bus_free = max(self._bus_free, t)
+
+    def _write_out(self, data: bytes) -> None:
+        """Put ``data`` on the line. The servos transmit whether or not the host reads: when the
+        host's receive buffer (the pty's) stays full for OVERRUN_PATIENCE_S, what it cannot take
+        is lost, an overrun, until it takes a whole reply again; the bus goes on serving (a
+        blocking write would stall it, and then the host's own writes)."""
+        view = memoryview(data)
+        while view:
+            try:
+                view = view[os.write(self._master, view):]
+            except BlockingIOError:
+                if self._overrun or not select.select([], [self._master], [], OVERRUN_PATIENCE_S)[1]:
+                    self._overrun = True
+                    return
+        self._overrun = False
 
     def _reply(self, servo: Servo, error: int, params: bytes = b"", as_id: int | None = None) -> bytes | None:
         """A status packet from ``servo`` (under ``as_id``, default its id) after faults are
@@ -416,6 +432,12 @@ class Emulator(DeskBus):
                 err = s.clear(params, now)
                 if not broadcast and level == 2:
                     add(s, err)
+            elif inst == P.CONTROL_TABLE_BACKUP:
+                err, restored = s.backup(params, now)
+                if not broadcast and level == 2:
+                    add(s, err, as_id=sid)            # the reply leaves before the reboot
+                if restored:
+                    s.reboot(now)
             elif not broadcast and level == 2:
                 add(s, P.INSTRUCTION_ERROR)
         return out
@@ -453,6 +475,8 @@ class Emulator(DeskBus):
                 return
             requests = [(params[k], params[k + 1] | params[k + 2] << 8, params[k + 3] | params[k + 4] << 8)
                         for k in range(0, len(params), 5)]
+        seen: set[int] = set()           # a servo answers once, where its id first appears
+        requests = [r for r in requests if not (r[0] in seen or seen.add(r[0]))]
         fast = inst in (P.FAST_SYNC_READ, P.FAST_BULK_READ)
         if not fast:
             for sid, address, length in requests:
@@ -511,7 +535,8 @@ class Emulator(DeskBus):
             return
         plain = b"\xff\xff\xfd" not in body
         stuffed = P.stuff(bytes(body)) if not plain else bytes(body)
-        length = len(stuffed) + 2
+        # the first servo announces the whole chain's length; a chain that breaks leaves it so
+        length = total_len + len(stuffed) - len(body)
         if length != total_len:
             head = P.HEADER + bytes([P.BROADCAST_ID, length & 0xFF, length >> 8])
         packet = head + stuffed

@@ -16,12 +16,20 @@ from dataclasses import dataclass
 
 from controller.dynamixel import stuff, unstuff  # one implementation for the driver and the emulator
 
+__all__ = ["HEADER", "BROADCAST_ID", "MAX_ID", "PING", "READ", "WRITE", "REG_WRITE", "ACTION", "FACTORY_RESET",
+           "REBOOT", "CLEAR", "CONTROL_TABLE_BACKUP", "STATUS", "SYNC_READ", "SYNC_WRITE", "FAST_SYNC_READ",
+           "BULK_READ", "BULK_WRITE", "FAST_BULK_READ", "RESULT_FAIL", "INSTRUCTION_ERROR", "CRC_ERROR",
+           "DATA_RANGE_ERROR", "DATA_LENGTH_ERROR", "DATA_LIMIT_ERROR", "ACCESS_ERROR", "ALERT", "crc16",
+           "stuff", "unstuff", "has_unstuffed_header", "build_packet", "build_status", "Packet",
+           "FramingError", "PacketParser"]
+
 HEADER = b"\xff\xff\xfd\x00"
 BROADCAST_ID = 0xFE
 MAX_ID = 0xFC
 
 # Instructions (e-manual).
 PING, READ, WRITE, REG_WRITE, ACTION, FACTORY_RESET, REBOOT, CLEAR = 0x01, 0x02, 0x03, 0x04, 0x05, 0x06, 0x08, 0x10
+CONTROL_TABLE_BACKUP = 0x20
 STATUS = 0x55
 SYNC_READ, SYNC_WRITE, FAST_SYNC_READ = 0x82, 0x83, 0x8A
 BULK_READ, BULK_WRITE, FAST_BULK_READ = 0x92, 0x93, 0x9A
@@ -68,6 +76,18 @@ def has_unstuffed_header(body: bytes | bytearray) -> bool:
     return False
 
 
+def _unstuffed_header_in_part(buf: bytes | bytearray, total: int) -> bool:
+    """True if the first ``len(buf)`` bytes of a ``total``-byte packet already show FF FF FD,
+    with its next byte arrived and not the FD of stuffing, inside INST..PARAM."""
+    end = total - 2                       # INST..PARAM are buf[7:end]
+    i = buf.find(b"\xff\xff\xfd", 7)
+    while 0 <= i and i + 2 < end and i + 3 < len(buf):
+        if buf[i + 3] != 0xFD:
+            return True
+        i = buf.find(b"\xff\xff\xfd", i + 4)
+    return False
+
+
 def build_packet(packet_id: int, instruction: int, params: bytes | bytearray = b"",
                  error: int | None = None) -> bytes:
     """A complete packet: instruction (``error`` None) or status (``error`` the error byte)."""
@@ -108,7 +128,10 @@ class PacketParser:
 
     Bytes before a header are discarded (resynchronisation). A packet with a bad CRC, a bad
     reserved byte or an unstuffed header pattern inside is rejected and counted in ``rejected``
-    (with the reason in ``last_rejection``); parsing resumes after its header.
+    (with the reason in ``last_rejection``); parsing resumes after its header. So is a packet
+    still arriving in which such a header has shown up: it cannot be one packet, and the header
+    inside may begin the next (a fragment with a plausible length would otherwise swallow the
+    packets after it until that many bytes had come).
     """
 
     def __init__(self, max_length: int = 1024) -> None:
@@ -145,6 +168,12 @@ class PacketParser:
                 continue
             total = 7 + length
             if len(self._buf) < total:
+                if _unstuffed_header_in_part(self._buf, total):
+                    # not a packet: a header that arrived inside it starts the next one (the
+                    # e-manual's reception: FF FF FD not followed by FD is a header)
+                    self._reject(f"a new header inside an unfinished packet for id {self._buf[4]}")
+                    del self._buf[:3]
+                    continue
                 return out
             raw = bytes(self._buf[:total])
             crc = raw[-2] | (raw[-1] << 8)

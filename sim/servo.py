@@ -110,6 +110,7 @@ class Servo(ControlTable):
         self._turn_base = 0                    # Position Mode: turn the goal range refers to
         self._profile = hold(0.0, self._phys)
         self._registered: tuple[int, bytes] | None = None
+        self._backup: dict[str, int] | None = None     # Control Table Backup's store (flash)
         self._last_comm = 0.0
         self._shutdown_latched = False
         self._defaults_all()
@@ -581,6 +582,23 @@ class Servo(ControlTable):
         self._drop_turns()
         self._mark(t)
         return 0
+
+    def backup(self, params: bytes, t: float) -> tuple[int, bool]:
+        """Control Table Backup 0x01/0x02 + 43 54 52 4C (firmware 45 on): store the EEPROM area,
+        or restore it (the servo then reboots: True). Torque on: Result Fail."""
+        if not self.supports_fast_read:          # the same firmware brought both
+            return P.INSTRUCTION_ERROR, False
+        if len(params) != 5 or params[0] not in (0x01, 0x02) or params[1:] != b"CTRL":
+            return (P.DATA_RANGE_ERROR if params[:1] not in (b"\x01", b"\x02") else P.INSTRUCTION_ERROR), False
+        if self.torque_enabled or (params[0] == 0x02 and self._backup is None):
+            return P.RESULT_FAIL, False
+        if params[0] == 0x01:
+            self._backup = {n: self._get(n) for n, it in self._items.items()
+                            if it.address < EEPROM_END and self._spec(n).access == "RW"}
+            return 0, False
+        for n, v in self._backup.items():
+            self.set(n, v)
+        return 0, True
 
 
 class IdealPlant:
