@@ -533,18 +533,12 @@ class Emulator(DeskBus):
                 body += bytes([crc & 0xFF, crc >> 8])
         if dropped_at == 0:
             return
-        plain = b"\xff\xff\xfd" not in body
-        stuffed = P.stuff(bytes(body)) if not plain else bytes(body)
-        # the first servo announces the whole chain's length; a chain that breaks leaves it so
-        length = total_len + len(stuffed) - len(body)
-        if length != total_len:
-            head = P.HEADER + bytes([P.BROADCAST_ID, length & 0xFF, length >> 8])
-        packet = head + stuffed
+        # No byte stuffing: "Fast Sync Read Status Packet does not perform Byte Stuffing(0xFD)
+        # process" (e-manual, Protocol 2.0, Fast Sync Read; the same for Fast Bulk Read). The first
+        # servo announces the whole chain's length; a chain that breaks leaves it so.
+        packet = head + bytes(body)
         if complete and dropped_at is None:
-            if plain and length == total_len:    # the packet is head + body: continue the CRC
-                crc = P.crc16(body[covered:], running)
-            else:
-                crc = P.crc16(packet)
+            crc = P.crc16(body[covered:], running)      # the packet is head + body: continue the CRC
             crc ^= 0xFFFF if corrupt_any else 0
             packet += bytes([crc & 0xFF, crc >> 8])
         if delay:

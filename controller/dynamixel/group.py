@@ -11,7 +11,7 @@ from dynamixel_sdk import GroupBulkRead, GroupSyncRead, GroupSyncWrite
 from dynamixel_sdk import robotis_def as D
 
 from controller.dynamixel.errors import ALERT_BIT, BusError
-from controller.dynamixel.packets import BROADCAST_ID, needs_stuffing, unstuff
+from controller.dynamixel.packets import BROADCAST_ID, needs_stuffing
 from controller.dynamixel.control_table import Item, decode_value, encode_value
 
 __all__ = ["GroupAccess", "FeedbackBlock", "FEEDBACK_ITEMS", "FAST_READ_FIRMWARE"]
@@ -139,10 +139,9 @@ class GroupAccess:
         if result != D.COMM_SUCCESS:
             self._comm_error(ids[0] if len(ids) == 1 else None, result, what)
             return None
-        # The SDK does not unstuff fast replies; the packet CRC was checked over the stuffed bytes.
+        # Fast replies are not byte-stuffed (e-manual, Protocol 2.0, Fast Sync Read): FF FF FD FD
+        # in the data is data.
         body = bytes(rx[8:-2])
-        if b"\xff\xff\xfd" in body:
-            body = unstuff(body)
         out: dict[int, tuple[int, bytes]] = {}
         pos = 0
         for k, i in enumerate(ids):

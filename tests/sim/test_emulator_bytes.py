@@ -373,3 +373,40 @@ def test_seeded_random_bytes_never_break_the_bus(seed):
     finally:
         line.close()
         emu.stop()
+
+
+# ---- fast replies are not byte-stuffed -----------------------------------------------------------
+HOMING = 20                                   # Homing Offset (4 bytes, signed), writable with torque off
+
+
+@pytest.mark.parametrize("value", [-131073, -196609, 0x00FDFFFF, 1234])   # FF FF FD FF, FF FF FC FF, FF FF FD 00
+def test_a_fast_sync_read_of_data_holding_ff_ff_fd_reads_right_with_dynamixel_sdk_and_our_driver(sdk_port, value):
+    """("Fast Sync Read Status Packet does not perform Byte Stuffing(0xFD) process", e-manual:
+    the emulator stuffed it, dynamixel-sdk's fastSyncRead took the reply for a corrupt packet,
+    and our driver removed stuffing no servo sends)"""
+    from dynamixel_sdk import COMM_SUCCESS, GroupSyncRead, PacketHandler
+
+    from controller.dynamixel import DynamixelBus
+
+    servos = [Servo(1), Servo(2)]
+    for s in servos:
+        s.set("Homing Offset", value if -(1 << 31) <= value < (1 << 31) else value - (1 << 32))
+    emu = Emulator(servos, VirtualClock())
+    path = emu.start()
+    try:
+        port = sdk_port(path)
+        try:
+            assert port.openPort() and port.setBaudRate(1_000_000)
+            group = GroupSyncRead(port, PacketHandler(2.0), HOMING, 4)
+            for s in servos:
+                assert group.addParam(s.id)
+            assert group.fastSyncRead() == COMM_SUCCESS
+            got = [group.getData(s.id, HOMING, 4) for s in servos]
+            assert got == [value & 0xFFFFFFFF] * 2
+        finally:
+            port.closePort()
+        with DynamixelBus(path, 1_000_000, timeout_ms=250, retries=0) as bus:
+            assert bus.fast_sync_read("Homing Offset", [1, 2]) == {1: value, 2: value}
+            assert bus.counters.fast_read_fallbacks == 0 and bus.counters.crc_errors == 0
+    finally:
+        emu.stop()

@@ -313,11 +313,13 @@ def test_register_view_follows_every_write():
     assert not s.torque_enabled and s.status_return_level == 2
 
 
-@pytest.mark.parametrize("goal", [2048, 0x00FDFFFF])          # the second holds FF FF FD: stuffed
+@pytest.mark.parametrize("goal", [2048, 0x00FDFFFF])          # the second holds FF FF FD: not stuffed
 def test_emulator_fast_sync_read_packet_as_the_emanual_builds_it(goal):
     """The emulator's Fast Sync Read reply (its CRCs kept up incrementally) equals the packet
-    built from scratch: per servo ERR ID DATA, a CRC of the packet so far between servos,
-    byte stuffing, the length of the stuffed packet and the CRC of all of it."""
+    built from scratch: per servo ERR ID DATA, a CRC of the packet so far between servos, the
+    length and the CRC of all of it, and no byte stuffing ("Fast Sync Read Status Packet does
+    not perform Byte Stuffing(0xFD) process", e-manual; it was stuffed, which dynamixel-sdk's
+    fastSyncRead took for a corrupt packet)."""
     from sim.emulator import Emulator
 
     servos = [Servo(i) for i in (1, 2, 3)]
@@ -339,10 +341,10 @@ def test_emulator_fast_sync_read_packet_as_the_emanual_builds_it(goal):
         if k < n - 1:
             crc = P.crc16(head + body)
             body += bytes([crc & 0xFF, crc >> 8])
-    stuffed = P.stuff(bytes(body))
-    length = len(stuffed) + 2
-    expected = P.HEADER + bytes([P.BROADCAST_ID, length & 0xFF, length >> 8]) + stuffed
+    length = len(body) + 2
+    assert length == total
+    expected = P.HEADER + bytes([P.BROADCAST_ID, length & 0xFF, length >> 8]) + bytes(body)
     crc = P.crc16(expected)
     expected += bytes([crc & 0xFF, crc >> 8])
     assert packet == expected
-    assert (len(stuffed) > len(body)) == (goal == 0x00FDFFFF)
+    assert (b"\xff\xff\xfd" in packet[7:]) == (goal == 0x00FDFFFF)      # the data's FF FF FD, as it is
