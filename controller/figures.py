@@ -158,7 +158,7 @@ def human_summary(s: dict) -> str:
     departures = s.get("departures") or []
     if "following_rms_error_deg" in s:
         where = (f" (outside {len(departures)} planned departure{'s' if len(departures) != 1 else ''}, "
-                 f"{s.get('departures_s', 0.0):.1f} s)" if departures else "")
+                 f"{_seconds(s.get('departures_s') or 0.0)})" if departures else "")
         lines.append(f"  following error rms {f('following_rms_error_deg')} p99 {f('following_p99_error_deg')} "
                      f"max {f('following_max_error_deg')}; pointing rms {f('following_pointing_rms_error_deg')}{where}")
         lines += [f"  {line}" for line in departure_lines(departures)]
@@ -176,6 +176,13 @@ def human_summary(s: dict) -> str:
         if s.get(key):
             lines.append(f"  {key}: {s[key]}")
     return "\n".join(lines)
+
+
+def _seconds(duration_s: float) -> str:
+    """A duration for a person: one decimal ("5.1 s"), or two significant digits under 0.05 s
+    ("0.01 s", where a 10 ms departure once read "0.0 s in all"); 0 is "0.0 s"."""
+    d = float(duration_s)
+    return f"{d:.2g} s" if 0 < abs(d) < 0.05 else f"{d:.1f} s"
 
 
 def departure_lines(departures) -> list[str]:
@@ -196,6 +203,6 @@ def departure_lines(departures) -> list[str]:
             why += f" (joint {', '.join(repr(j) for j in joints)})" if joints else ""
         total = sum(r["duration_s"] for r in rows)
         peak = max(r["peak_error_deg"] for r in rows)
-        lines.append(f"{len(rows)} {noun}, {total:.1f} s in all, peak {peak:.1f}°: {why}")
+        lines.append(f"{len(rows)} {noun}, {_seconds(total)} in all, peak {peak:.1f}°: {why}")
     return lines
 
