@@ -118,11 +118,14 @@ def replay(cfg, window, *, clock: str = "wall", dry_run: bool = False, record=No
         figures = run_summary(cfg, None, None, [traj], window.dropped, "dry-run", plan, speed=speed)
         figures["speed"] = speed
         figures["log_notes"] = [str(note) for note in window.log.notes]
+        problems: list[str] = []
         if report:
             from controller.plots import write_plan_report
-            write_plan_report(report, cfg, traj, plan, title=f"replay plan: {window.log.path}")
-            figures["report"] = str(report)
-        return ReplayOutcome(figures, None, traj, plan, "dry-run")
+            if write_output("--report", report, lambda: write_plan_report(report, cfg, traj, plan,
+                                                                          title=f"replay plan: {window.log.path}"),
+                            problems):
+                figures["report"] = str(report)
+        return ReplayOutcome(figures, None, traj, plan, "dry-run", problems)
     timeline = ReplayTimeline(traj.duration, window.t, window.q, plan.gaps_bridged, lead_s=plan.time_added_s)
     session = Session(cfg, clock)
     try:

@@ -246,14 +246,19 @@ def finishing():
 
 def write_output(option: str, path, write, problems: list) -> bool:
     """Run ``write()``, writing an output after a run (a report, a video): an OSError (a full disk,
-    a pipe closed) becomes a line in ``problems`` naming ``option`` and ``path``, so that the run's
-    figures are still printed (it once ended them in an internal error). True when written."""
+    a pipe closed), or any other error of the writer (a plotting library's), becomes a line in
+    ``problems`` naming ``option`` and ``path``, so that the run's figures are still printed (it
+    once ended them in an internal error). True when written."""
     try:
         write()
         return True
     except OSError as exc:      # (a video encoder's error carries its whole command line: its first words)
         why = (exc.strerror or str(exc)).split(" FFMPEG COMMAND")[0]
         problems.append(f"{option} {path}: cannot write it ({why})")
+        return False
+    except Exception as exc:    # (a log name that matplotlib read as a formula once lost a run's figures)
+        problems.append(f"{option} {path}: cannot write it ({type(exc).__name__}: "
+                        f"{' '.join(str(exc).split())[:200]})")
         return False
 
 

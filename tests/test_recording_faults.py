@@ -190,3 +190,15 @@ def test_a_csv_cut_inside_its_last_number_drops_that_row_instead_of_reading_a_wr
     assert len(part["t_s"]) == 3 and np.all(part["margin_deg"] == pytest.approx(math.degrees(1.5648), abs=1e-6))
     assert len(part.notes) == 1 and "cut.csv" in part.notes[0] and "last row" in part.notes[0], part.notes
     assert read_recording(path).notes == [] and len(read_recording(path)["t_s"]) == 4
+
+
+def test_a_dry_run_report_that_cannot_be_written_keeps_the_figures(log, tmp_path):
+    # (replay --dry-run wrote its report outside write_output: a full disk ended it without its
+    # figures, where a real run's report keeps them)
+    png = tmp_path / "plan.png"
+    code, stdout, err = _limited(GIMBAL, "--config", CAMERA, "--clock", "virtual", "--json", "replay", log,
+                                 "--dry-run", "--report", png, limit=2_000)
+    figures = json.loads(stdout)
+    assert code == 1 and figures["exit_reason"] == "dry-run" and "report" not in figures, (stdout, err)
+    assert figures["not_written"] == [f"--report {png}: cannot write it (File too large)"]
+    assert err[-1] == f"gimbal: --report {png}: cannot write it (File too large)", err
