@@ -24,8 +24,10 @@ the CPU allows and the same script gives the same figures every run.
 from __future__ import annotations
 
 import math
+import os
 import threading
 import time
+from numbers import Integral, Real
 from pathlib import Path
 
 from controller.config import RigConfig, load_rig
@@ -73,13 +75,20 @@ class RigController:
         self._thread = threading.Thread(target=self._loop.run, name="gimbal-live", daemon=True)
         self._closed = False
         self._close_lock = threading.Lock()
+        self._tick_carry = 0.0         # virtual clock: the part of a tick that sleeps asked for, not yet run
         self._thread.start()
-        if clock == "virtual":
-            self._loop.advance(1)
-        else:
-            deadline = time.monotonic() + FIRST_STATUS_TIMEOUT_S
-            while self._hub.latest() is None and not self._loop.finished.is_set() and time.monotonic() < deadline:
-                time.sleep(0.002)
+        try:
+            if clock == "virtual":
+                self._loop.advance(1)
+            else:
+                deadline = time.monotonic() + FIRST_STATUS_TIMEOUT_S
+                while self._hub.latest() is None and not self._loop.finished.is_set() and time.monotonic() < deadline:
+                    time.sleep(0.002)
+        except BaseException:          # Ctrl-C while the loop starts: stop it before open() closes the bus
+            self._closed = True
+            self._loop.request_close()
+            self._thread.join(timeout=30.0)
+            raise
 
     @classmethod
     def open(cls, config, port: str | None = None, clock: str = "wall", record=None, *, on_plan=None) -> "RigController":
@@ -111,6 +120,8 @@ class RigController:
             raise ValueError("RigController.open: the virtual clock needs the simulated rig (port 'sim')")
         if on_plan is not None and not callable(on_plan):
             raise ValueError("RigController.open: on_plan must be callable")
+        if record is not None and not isinstance(record, (str, os.PathLike)):
+            raise ValueError(f"RigController.open: record must be a path (.csv or .mcap), got {type(record).__name__}")
         recorder = open_recorder(record, cfg) if record else None
         session = None
         try:
@@ -143,8 +154,10 @@ class RigController:
         latency figures. ValueError for a malformed target (nothing moves); RigFault after a fault."""
         q = orientation(quat=quat, euler=euler, seq=seq, hpr=hpr, look_at=look_at, matrix=matrix, degrees=degrees)
         w = None if omega is None else angular_velocity(omega)
+        ns = _received_ns(received_ns)
+        timeout = _wait_args(wait, timeout, "point")      # (before the target: bad input moves nothing)
         self._check()
-        seq_no = self._slot.put("hold", q, w, received_ns)
+        seq_no = self._slot.put("hold", q, w, ns)
         return self._wait_if(wait, seq_no, timeout, "point")
 
     def rate(self, omega, degrees: bool = False, *, received_ns: int | None = None) -> int:
@@ -153,11 +166,13 @@ class RigController:
         every ``control.command_timeout_s`` or the rig stops. Returns the target's sequence number;
         ValueError / RigFault as point."""
         w = angular_velocity(omega, degrees)
+        ns = _received_ns(received_ns)
         self._check()
-        return self._slot.put("rate", omega=w, received_ns=received_ns)
+        return self._slot.put("rate", omega=w, received_ns=ns)
 
     def home(self, *, wait: bool = False, timeout: float | None = None) -> Status | int:
         """Move every joint to 0 (inside its limits) and hold there. Returns as point."""
+        timeout = _wait_args(wait, timeout, "home")
         self._check()
         return self._wait_if(wait, self._slot.put("home"), timeout, "home")
 
@@ -165,11 +180,13 @@ class RigController:
         """Park at the config's ``control.retract_pose_deg`` (or stop where it is) and turn torque
         off; the next target turns it on again (the servos first hold where they hang). Returns as
         point."""
+        timeout = _wait_args(wait, timeout, "retract")
         self._check()
         return self._wait_if(wait, self._slot.put("retract"), timeout, "retract")
 
     def stop(self, *, wait: bool = False, timeout: float | None = None) -> Status | int:
         """Stop moving (jerk-limited, inside the limits) and hold where it stops. Returns as point."""
+        timeout = _wait_args(wait, timeout, "stop")
         self._check()
         return self._wait_if(wait, self._slot.put("stop"), timeout, "stop")
 
@@ -212,7 +229,8 @@ class RigController:
     def wait_stopped(self, timeout: float | None = None) -> bool:
         """Block until the control loop has ended (a fault's safe stop done, or closed); True if it
         has within ``timeout`` [s of wall time]."""
-        return self._loop.finished.wait(timeout)
+        limit = None if timeout is None else min(_seconds(timeout, "wait_stopped: timeout"), threading.TIMEOUT_MAX)
+        return self._loop.finished.wait(limit)
 
     def subscribe(self, maxsize: int = 8) -> Subscription:
         """A bounded queue of every tick's Status (oldest dropped when full: the loop never waits
@@ -221,18 +239,19 @@ class RigController:
 
     def sleep(self, seconds: float) -> None:
         """Let ``seconds`` pass on the controller's clock: on the virtual clock the loop runs that
-        many ticks (deterministically), on the wall clock this sleeps. RigFault if the rig stopped
-        on a fault (before or meanwhile)."""
-        s = float(seconds)
-        if not (math.isfinite(s) and s >= 0):
-            raise ValueError(f"sleep: seconds must be a finite number >= 0, got {seconds!r}")
+        many ticks (deterministically; what is left of a tick carries over to the next sleep, so many
+        short sleeps add up), on the wall clock this sleeps. RigFault if the rig stopped on a fault
+        or was closed (before or meanwhile: the sleep then ends at once)."""
+        s = _seconds(seconds, "sleep")
         self._check()
         if self.clock_kind == "virtual":
-            self._loop.advance(int(round(s * self._loop.rate_hz)))
+            due = self._tick_carry + s * self._loop.rate_hz
+            ticks = math.floor(due + 1e-9)
+            self._tick_carry = max(0.0, due - ticks)
+            self._loop.advance(ticks)
         else:
-            time.sleep(s)
-        if self._loop.fault:
-            raise RigFault(self._loop.fault)
+            self._loop.finished.wait(min(s, threading.TIMEOUT_MAX))   # a fault or a close ends the loop, and the sleep
+        self._check()
 
     def wait(self, timeout: float | None = None) -> Status:
         """Block until the latest target is reached: its plan has ended, no joint turns faster than
@@ -244,17 +263,19 @@ class RigController:
     # ---- life cycle ----------------------------------------------------------------------------
     def close(self) -> Status | None:
         """Stop safely (decelerate inside the limits; torque off if the config says
-        torque_off_on_stop), end the loop, close the recording and the bus. Safe to call twice."""
-        with self._close_lock:
-            if self._closed:
-                return self._hub.latest()
-            self._closed = True
+        torque_off_on_stop), end the loop, close the recording and the bus. Safe to call twice and
+        from any thread (a second caller returns once the first has closed); a close cut short (a
+        Ctrl-C while it waits for the safe stop) is finished by the next."""
+        self._closed = True
         self._loop.request_close()
-        self._thread.join(timeout=30.0)
-        try:
-            self.session.close()
-        finally:
-            self._hub.close_all()
+        if threading.current_thread() is self._thread:     # from on_plan: the loop ends after this tick
+            return self._hub.latest()
+        with self._close_lock:
+            self._thread.join(timeout=30.0)
+            try:
+                self.session.close()
+            finally:
+                self._hub.close_all()
         return self._hub.latest()
 
     def __enter__(self) -> "RigController":
@@ -275,8 +296,6 @@ class RigController:
         return target.seq if target is not None else 0
 
     def _wait_if(self, wait: bool, seq: int, timeout, what: str):
-        if not isinstance(wait, bool):
-            raise ValueError(f"{what}: wait must be true or false, got {wait!r}")
         return self._wait(seq, timeout, what) if wait else seq
 
     def _reached(self, st: Status, seq: int) -> bool:
@@ -290,15 +309,12 @@ class RigController:
 
     def _wait(self, seq: int, timeout, what: str) -> Status:
         if timeout is not None:
-            timeout = float(timeout)
-            if not (timeout >= 0 and math.isfinite(timeout)):
-                raise ValueError(f"{what}: timeout must be a finite number of seconds >= 0, got {timeout!r}")
+            timeout = _seconds(timeout, f"{what}: timeout")
         start = self._clock.now()
         virtual = self.clock_kind == "virtual"
         while True:
             st = self._hub.latest()
-            if self._loop.fault:
-                raise RigFault(self._loop.fault)
+            self._check()                   # closed meanwhile: its final status is a stop, not the target
             if st is not None and self._reached(st, seq):
                 return st
             limit = timeout
@@ -307,9 +323,35 @@ class RigController:
             if self._clock.now() - start >= limit:
                 err = f"error {st.error_deg:.2f} deg, " if st is not None else ""
                 raise TimeoutError(f"{what}: not reached within {limit:g} s ({err}moving: {bool(st and st.moving)})")
-            if self._closed or self._loop.finished.is_set():
-                raise RigFault(self._loop.fault or "the rig controller is closed")
             if virtual:
                 self._loop.advance(VIRTUAL_STEP_TICKS)
             else:
                 time.sleep(0.005)
+
+
+def _seconds(value, name: str) -> float:
+    """A duration: a finite real number >= 0 (not a bool or a string); ValueError naming `name`."""
+    if isinstance(value, bool) or not isinstance(value, Real):
+        raise ValueError(f"{name}: expected a finite number of seconds >= 0, got {type(value).__name__} {value!r}")
+    s = float(value)
+    if not (math.isfinite(s) and s >= 0):
+        raise ValueError(f"{name}: expected a finite number of seconds >= 0, got {value!r}")
+    return s
+
+
+def _received_ns(value) -> int | None:
+    """``received_ns``: None or a time.monotonic_ns() reading (an integer >= 0); ValueError otherwise."""
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, Real) or not (value >= 0 and (isinstance(value, Integral)
+                                                                                   or math.isfinite(value))):
+        raise ValueError(f"received_ns: expected a time.monotonic_ns() reading (an integer >= 0), got {value!r}")
+    return int(value)
+
+
+def _wait_args(wait, timeout, what: str) -> float | None:
+    """``wait`` (a bool) and ``timeout`` (None or seconds) of a target call, checked before the
+    target is given; the timeout as a float."""
+    if not isinstance(wait, bool):
+        raise ValueError(f"{what}: wait must be true or false, got {wait!r}")
+    return None if timeout is None else _seconds(timeout, f"{what}: timeout")

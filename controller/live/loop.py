@@ -185,6 +185,7 @@ class LiveLoop:
             if self.recorder is not None:
                 self.recorder.close()
             self.finished.set()
+            self.hub.close_all()          # no status comes after the last: every subscription ends with it
             with self._gate:
                 self._gate.notify_all()
 

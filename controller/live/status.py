@@ -11,14 +11,17 @@ import math
 import threading
 from collections import deque
 from dataclasses import dataclass, field
+from numbers import Integral
 
 import numpy as np
 
-__all__ = ["Status", "Subscription", "StatusHub", "Counters", "MODES"]
+__all__ = ["Status", "Subscription", "StatusHub", "Counters", "MODES", "ARRAY_FIELDS"]
 
 # What the rig is doing: holding an orientation, following a rate, moving home, retracted or on its
 # way there, stopped on request, or stopped by a fault (see controller.live.controller).
 MODES = ("hold", "rate", "home", "retract", "stopped", "fault")
+# The Status fields that are arrays (read-only copies, see Status).
+ARRAY_FIELDS = ("q", "theta", "theta_cmd", "omega", "target", "requested", "rate")
 
 
 @dataclass(frozen=True)
@@ -42,6 +45,7 @@ class Status:
     target_latency_s: from that target's arrival to its first goal write (monotonic clock);
     fault_kind: what stopped the rig (controller.stream.EXIT_REASONS' "servo_error", "timeout",
     "bus_error", "port_lost", or "internal"; "" if nothing did).
+    Its arrays (ARRAY_FIELDS) are read-only copies: one snapshot is shared by every reader.
     """
 
     t: float
@@ -70,6 +74,16 @@ class Status:
     target_seq: int = 0
     target_latency_s: float = math.nan
     fault_kind: str = ""
+
+    def __post_init__(self):
+        # Read-only copies: a snapshot is shared by every reader, and must not share its arrays with
+        # the loop (the held target, the rate): a reader changing one in place changes neither.
+        for name in ARRAY_FIELDS:
+            v = getattr(self, name)
+            if v is not None:
+                a = np.array(v, dtype=float)
+                a.flags.writeable = False
+                object.__setattr__(self, name, a)
 
     def to_dict(self) -> dict:
         """JSON-ready: quaternions as lists, joint angles and rates in degrees, NaN as null."""
@@ -158,6 +172,7 @@ class StatusHub:
         self._lock = threading.Lock()
         self._latest: Status | None = None
         self._subs: list[Subscription] = []
+        self._closed = False
 
     def publish(self, status: Status) -> None:
         with self._lock:
@@ -171,14 +186,20 @@ class StatusHub:
             return self._latest
 
     def subscribe(self, maxsize: int = 8) -> Subscription:
-        if not (isinstance(maxsize, int) and maxsize >= 1):
+        """A new Subscription holding the latest Status; once the hub is closed (the rig controller
+        closed), one that is already ended: it gives the final Status, then None (never waits)."""
+        if isinstance(maxsize, bool) or not (isinstance(maxsize, Integral) and maxsize >= 1):
             raise ValueError(f"subscribe: maxsize must be a positive integer, got {maxsize!r}")
-        sub = Subscription(self, maxsize)
+        sub = Subscription(self, int(maxsize))
         with self._lock:
-            self._subs.append(sub)
-        latest = self._latest
+            closed = self._closed
+            if not closed:
+                self._subs.append(sub)
+            latest = self._latest
         if latest is not None:
             sub.put(latest)
+        if closed:
+            sub.end()
         return sub
 
     def remove(self, sub: Subscription) -> None:
@@ -187,7 +208,9 @@ class StatusHub:
                 self._subs.remove(sub)
 
     def close_all(self) -> None:
+        """End every subscription, and every one made from now on."""
         with self._lock:
+            self._closed = True
             subs, self._subs = list(self._subs), []
         for s in subs:
             s.end()

@@ -16,7 +16,7 @@ from controller.planner.rates import MAX_PAYLOAD_RATE
 from controller.rotation import RotationError, quat_from_euler, quat_from_hpr, quat_from_matrix, quat_normalize
 from controller.rotation import look_at as look_at_direction
 
-__all__ = ["numbers", "angles", "orientation", "angular_velocity", "TARGET_FORMS", "MAX_ANGLE_DEG"]
+__all__ = ["numbers", "one_line", "angles", "orientation", "angular_velocity", "TARGET_FORMS", "MAX_ANGLE_DEG"]
 
 # The orientation forms, in the order they are documented.
 TARGET_FORMS = ("quat", "euler", "hpr", "look_at", "matrix")
@@ -46,8 +46,13 @@ def numbers(value, shape: tuple[int, ...], name: str) -> np.ndarray:
 
     arr = np.array(walk(value, tuple(shape)), dtype=np.float64)
     if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name}: expected finite numbers, got {np.array2string(arr, precision=6)}")
+        raise ValueError(f"{name}: expected finite numbers, got {one_line(arr)}")
     return arr
+
+
+def one_line(arr) -> str:
+    """An array for a one-line message (a matrix's rows side by side)."""
+    return np.array2string(np.asarray(arr), precision=6, max_line_width=10**6).replace("\n", "")
 
 
 def angles(value, name: str, degrees: bool) -> np.ndarray:
@@ -57,7 +62,7 @@ def angles(value, name: str, degrees: bool) -> np.ndarray:
     top = MAX_ANGLE_DEG if degrees else np.radians(MAX_ANGLE_DEG)
     if np.abs(a).max() > top:
         raise ValueError(f"{name}: angles of at most {top:.10g} {'deg' if degrees else 'rad'} "
-                         f"({MAX_ANGLE_DEG / 360:.0f} turns), got {np.array2string(a, precision=6)}")
+                         f"({MAX_ANGLE_DEG / 360:.0f} turns), got {one_line(a)}")
     return a
 
 
@@ -80,7 +85,7 @@ def orientation(*, quat=None, euler=None, seq=None, hpr=None, look_at=None, matr
     try:
         if form == "quat":
             q = numbers(value, (4,), "quat")
-            if np.linalg.norm(q) < 1e-9:
+            if np.abs(q).max() < 1e-9:      # (not the norm: it overflows for huge, valid components)
                 raise ValueError("quat: the zero quaternion is not an orientation")
             return quat_normalize(q)
         if form == "euler":
@@ -93,7 +98,7 @@ def orientation(*, quat=None, euler=None, seq=None, hpr=None, look_at=None, matr
             return quat_from_hpr(h, p, b, degrees=degrees)
         if form == "look_at":
             d = numbers(value, (3,), "look_at")
-            if np.linalg.norm(d) < 1e-9:
+            if np.abs(d).max() < 1e-9:
                 raise ValueError("look_at: needs a non-zero direction")
             return look_at_direction(d)
         m = numbers(value, (3, 3), "matrix")
@@ -112,6 +117,6 @@ def angular_velocity(omega, degrees: bool = False) -> np.ndarray:
     w = np.radians(w) if degrees else w
     if np.abs(w).max() > MAX_PAYLOAD_RATE:
         top = f"{np.degrees(MAX_PAYLOAD_RATE):.0f} deg/s" if degrees else f"{MAX_PAYLOAD_RATE:g} rad/s"
-        raise ValueError(f"omega: at most {top} about each axis, got {np.array2string(np.asarray(omega, float), precision=6)}")
+        raise ValueError(f"omega: at most {top} about each axis, got {one_line(np.asarray(omega, float))}")
     return w
 
