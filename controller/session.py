@@ -94,13 +94,19 @@ class Session:
                 self.backend = start(cfg, clock=clock, physics="mujoco", **options)
             except ValueError as exc:
                 raise SessionError(f"simulated rig for {cfg.path}: {exc}") from None
-            # The simulated servos share this machine's CPU (and Python's lock) with the
-            # controller: a busy moment is not a lost status packet, so allow it more time.
-            floor_ms = SIM_VIRTUAL_TIMEOUT_MS if clock == "virtual" else SIM_TIMEOUT_MS
-            bus = dataclasses.replace(cfg.bus, port=self.backend.port, timeout_ms=max(cfg.bus.timeout_ms, floor_ms),
-                                      sim_faults=())          # injected by this backend already
-            self.cfg = dataclasses.replace(cfg, bus=bus)
-            self.clock = self.backend.clock
+            try:
+                # The simulated servos share this machine's CPU (and Python's lock) with the
+                # controller: a busy moment is not a lost status packet, so allow it more time.
+                floor_ms = SIM_VIRTUAL_TIMEOUT_MS if clock == "virtual" else SIM_TIMEOUT_MS
+                bus = dataclasses.replace(cfg.bus, port=self.backend.port,
+                                          timeout_ms=max(cfg.bus.timeout_ms, floor_ms),
+                                          sim_faults=())          # injected by this backend already
+                self.cfg = dataclasses.replace(cfg, bus=bus)
+                self.clock = self.backend.clock
+            except BaseException:       # (a Ctrl-C here left the simulator's threads running)
+                self.backend.close()
+                self.backend = None
+                raise
 
     def open_rig(self) -> Rig:
         """The Rig on the session's bus (identified, torque untouched). Raises what Rig raises:

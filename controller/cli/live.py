@@ -11,6 +11,8 @@ the rig is opened: bad input exits 2 with nothing sent to a servo.
 """
 from __future__ import annotations
 
+import contextlib
+
 from controller.cli.output import EXIT_FAULT, EXIT_INTERRUPTED, BadInput
 from controller.cli.runs import command_errors, stop_signals
 from controller.session import check_output_paths
@@ -145,14 +147,21 @@ def _serve(args, controller, json_server, conn, stop, out, web=None) -> int:
                 gimbal.report_now()
             stop.wait(FAULT_REPORT_S)
     finally:
-        if view is not None:
-            view.close()
+        # No command source may move the rig any more, and it stops now; then the page closes, which
+        # may take seconds (a client that does not answer): the rig went on taking JSON-lines and
+        # MAVLink commands for those seconds after Ctrl-C
         if json_server is not None:
             json_server.close()
         if gimbal is not None:
             gimbal.close()
         elif conn is not None:
             conn.close()
+        if view is not None:
+            view.controls.close()
+        with contextlib.suppress(Exception):      # (a faulted controller has stopped already)
+            controller.stop()
+        if view is not None:
+            view.close()
         final = controller.close()
     return _finish(args, final, fault, controller.fault_kind, controller.stopped_safely, out,
                    controller.recording_error)

@@ -276,6 +276,8 @@ class RigController:
                 self.session.close()
             finally:
                 self._hub.close_all()
+            if not self._thread.is_alive():
+                self._loop.release()
         return self._hub.latest()
 
     def __enter__(self) -> "RigController":

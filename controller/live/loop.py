@@ -164,6 +164,12 @@ class LiveLoop:
             while self.k < target and not self.finished.is_set():
                 self._gate.wait(0.5)
 
+    def release(self) -> None:
+        """Once the thread has ended: let go of the planner and its last plan (their ruckig objects),
+        which a library thread still holding this loop (a web server waiting on a client that does
+        not answer) would keep to Python's last steps, where nanobind prints them as leaks."""
+        self.online = self.plan = None
+
     def request_close(self) -> None:
         with self._gate:
             self._closing = True

@@ -79,7 +79,11 @@ class ControlPanel:
 
     # ---- commands ------------------------------------------------------------------------------
     def _run(self, what: str, call):
-        """call() (a controller command); its result, or None after saying its error in the panel."""
+        """call() (a controller command); its result, or None after saying its error in the panel.
+        Once the panel is closed (the command is ending), nothing is sent."""
+        if self._closed.is_set():
+            self.message.content = f"**{what}:** not sent: the rig is stopping"
+            return None
         try:
             result = call()
         except Exception as exc:            # ValueError (bad target), RigFault, TimeoutError: say it, never raise
