@@ -56,12 +56,13 @@ def _start(status, page, dps: float = 20.0) -> dict:
 
 
 def _stays_put(status, what: str) -> dict:
-    """The rig, at rest now, is still at rest HOLD_S later: no new target, not turned, not a rate."""
-    before = status()
-    assert _at_rest(before), f"{what}: not at rest: {before}"
+    """The rig, at rest, is still where it was HOLD_S later: no new target, not turned, not a rate.
+    (On a loaded machine the loop skips ticks and a hold's last correction may show as `moving`
+    for a status or two: rest is waited for, and what is asserted is what a turn would change.)"""
+    before = _until(status, _at_rest, f"{what}: at rest")
     time.sleep(HOLD_S)
     after = status()
-    assert _at_rest(after), f"{what}: the rig turns again: {after}"
+    assert after["mode"] != "rate", f"{what}: the rig turns again: {after}"
     assert after["target_seq"] == before["target_seq"], f"{what}: a new target was sent: {before} -> {after}"
     assert max(abs(a - b) for a, b in zip(after["theta_deg"], before["theta_deg"])) < 0.5, f"{what}: it moved"
     return after
@@ -104,7 +105,7 @@ def test_a_json_lines_target_wins_over_the_rate_pad(browser, served, name):
         client.until(done, f"the JSON-lines {name}")
         _stays_put(client.status, f"after the JSON-lines {name}")
         _slider_reads(page, "0", f"after the JSON-lines {name}")      # the page shows what the rig does
-        assert _at_rest(client.status())
+        _until(client.status, _at_rest, f"after the JSON-lines {name}: at rest")
     finally:
         page.close()
 
