@@ -178,9 +178,9 @@ def desk_process(project_root, tmp_path):
         log.close()
 
 
-class PressesCtrlC(Servo):
-    """A servo on the desk; the person at it presses Ctrl-C the moment ``item`` is written to it
-    over the bus (once ``armed``)."""
+class _ActsOnWrite(Servo):
+    """A servo on the desk that does `act()` the moment ``item`` is written to it over the bus
+    (once ``armed``)."""
 
     def __init__(self, *args, item: str, **kwargs):
         self.armed = False
@@ -191,20 +191,21 @@ class PressesCtrlC(Servo):
         super().set(name, value)
         if self.armed and name == self.item_name:
             self.armed = False
-            os.kill(os.getpid(), signal.SIGINT)
+            self.act()
+
+    def act(self) -> None:
+        raise NotImplementedError
 
 
-class FallsSilentAfter(Servo):
-    """A servo that takes a write of ``item`` and then answers nothing but pings (its cable half
-    out), once ``armed``."""
+class PressesCtrlC(_ActsOnWrite):
+    """The person at the desk presses Ctrl-C the moment ``item`` is written."""
 
-    def __init__(self, *args, item: str, **kwargs):
-        self.armed = False
-        self.item_name = item
-        super().__init__(*args, **kwargs)
+    def act(self) -> None:
+        os.kill(os.getpid(), signal.SIGINT)
 
-    def set(self, name, value):
-        super().set(name, value)
-        if self.armed and name == self.item_name:
-            self.armed = False
-            super().set("Status Return Level", 0)
+
+class FallsSilentAfter(_ActsOnWrite):
+    """It takes the write of ``item`` and then answers nothing but pings (its cable half out)."""
+
+    def act(self) -> None:
+        self.set("Status Return Level", 0)
