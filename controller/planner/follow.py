@@ -377,7 +377,7 @@ def follow(planner, times, quats, start_theta=None, max_speed: float = 1.0):
                          f"more than the {MAX_GRID_SAMPLES} ({MAX_GRID_SAMPLES / planner.rate_hz / 3600:.1f} h) one plan "
                          f"may hold: plan a shorter window of it (or play it faster)")
     if 0.0 < periods < 1.0:  # (a span down at 1e-300 s overflows its samples' rates)
-        raise ValueError(f"follow: the log spans {span:.3g} s, less than one control period ({1.0 / planner.rate_hz:g} s "
+        raise ValueError(f"follow: the log spans {span:.10g} s, less than one control period ({1.0 / planner.rate_hz:g} s "
                          f"at {planner.rate_hz:g} Hz): too short to follow (play it slower)")
     if start_theta is not None:
         start_theta = planner.check_start(start_theta)
