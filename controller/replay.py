@@ -117,7 +117,7 @@ def replay(cfg, window, *, clock: str = "wall", dry_run: bool = False, record=No
     if dry_run:
         figures = run_summary(cfg, None, None, [traj], window.dropped, "dry-run", plan, speed=speed)
         figures["speed"] = speed
-        figures["log_notes"] = [str(note) for note in window.log.notes]
+        figures["log_notes"] = list(window.log.notes)
         problems: list[str] = []
         if report:
             from controller.plots import write_plan_report
@@ -140,7 +140,7 @@ def replay(cfg, window, *, clock: str = "wall", dry_run: bool = False, record=No
             figures = run_summary(cfg, res, ("replay",), trajs, window.dropped, res.exit_reason, plan,
                                   plan_offset_s=0.0 if lead is None else lead.duration, speed=speed)
             figures["speed"] = speed
-            figures["log_notes"] = [str(note) for note in window.log.notes]   # every note of the log's reader
+            figures["log_notes"] = list(window.log.notes)     # every note of the log's reader
             return figures
 
         res = play(session, segments, record=record, render=render, progress=progress, figures=figures_of,

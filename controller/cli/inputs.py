@@ -16,7 +16,7 @@ from controller.rotation import RotationError, look_at, quat_from_euler, quat_fr
 from controller.live.targets import angles
 
 __all__ = ["PROJECT_ROOT", "resolve_config", "add_target", "target_quat", "check_reachable", "add_log_options",
-           "log_window", "log_notes", "add_outputs", "ALLOW_TRUNCATED_HELP"]
+           "log_window", "add_outputs", "ALLOW_TRUNCATED_HELP"]
 
 PROJECT_ROOT = Path(__file__).resolve().parents[2]
 
@@ -154,11 +154,6 @@ def log_window(args, path) -> LogWindow:
     for loss in window.log.losses:
         print(f"{PROG}: {path}: {' '.join(loss.split())}", file=sys.stderr, flush=True)
     return window
-
-
-def log_notes(window: LogWindow) -> list[str]:
-    """Every note of the reader on the log of `window`, for --json ("log_notes")."""
-    return [str(note) for note in window.log.notes]
 
 
 def add_outputs(p, render: bool = True) -> None:

@@ -6,8 +6,7 @@ import math
 
 import numpy as np
 
-from controller.cli.inputs import (add_log_options, add_outputs, add_target, check_reachable, log_notes, log_window,
-                                   target_quat)
+from controller.cli.inputs import add_log_options, add_outputs, add_target, check_reachable, log_window, target_quat
 from controller.cli.output import EXIT_OK, BadInput, Progress
 from controller.cli.runs import command_errors, finish_run, open_rig, outputs_lost, play_segments, run_figures, start_of
 from controller.figures import human_summary, summary
@@ -150,7 +149,7 @@ def cmd_plan(args, cfg, out) -> int:
     figures = summary(cfg, None, None, [traj], dropped, "planned", report, speed=speed)
     if args.log is not None:
         figures["speed"] = speed
-        figures["log_notes"] = log_notes(window)
+        figures["log_notes"] = list(window.log.notes)     # every note of the log's reader
         if args.speed == "auto":  # the speed auto planned at came from the log at its own pace
             figures["max_exact_speed"] = min(1.0, best)
     if args.out:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from controller.cli.inputs import add_log_options, add_outputs, log_window
 from controller.cli.output import BadInput, Progress
-from controller.cli.runs import command_errors, end_of_run, outputs_lost, print_run
+from controller.cli.runs import command_errors, end_of_run, outputs_lost, print_run, recording_lost
 from controller.replay import auto_speed, replay
 
 __all__ = ["register", "cmd_replay"]
@@ -61,12 +61,10 @@ def cmd_replay(args, cfg, out) -> int:
         s["web"] = page.url
     if best is not None:  # the speed auto played at came from the log at its own pace
         s["max_exact_speed"] = min(1.0, best)
-    # a recording that stopped part way (a full disk) was said on stderr when it happened
-    lost = [outcome.result.recording_error] if outcome.result is not None and outcome.result.recording_error else []
-    if outcome.problems or lost:
-        s["not_written"] = [*lost, *outcome.problems]
+    said = recording_lost(outcome.result)
+    if outcome.problems or said:
+        s["not_written"] = [*said, *outcome.problems]
     line = f"played at {s['speed']:.3f} x real time; max exact speed {s.get('max_exact_speed', 0):.3f}"
     print_run(s, out, {"speed": (s["speed"], line)})
     code = 0 if outcome.result is None else end_of_run(outcome.result, out)
-    code = outputs_lost(outcome.problems, out, code)
-    return max(code, 1) if lost else code
+    return outputs_lost(outcome.problems, out, code, said)

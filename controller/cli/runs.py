@@ -17,7 +17,7 @@ from controller.session import EnableError, Session, SessionError, finishing, pl
 from controller.stream import exit_reason_of, restore_signal_handlers
 
 __all__ = ["stop_signals", "command_errors", "as_command_error", "bus_fault", "open_rig", "start_of", "play_segments", "run_figures",
-           "finish_run", "print_run", "end_of_run", "outputs_lost"]
+           "finish_run", "print_run", "end_of_run", "outputs_lost", "recording_lost"]
 
 
 @contextmanager
@@ -121,19 +121,25 @@ def finish_run(cfg, args, res, phases, trajs, dropped, plan_report, out: Output,
                 figures["report"] = str(args.report)
     if getattr(args, "record", None):
         figures["recording"] = str(args.record)
-    lost = [res.recording_error] if res.recording_error else []   # (said on stderr when it happened)
-    if problems or lost:
-        figures["not_written"] = [*lost, *problems]
+    said = recording_lost(res)
+    if problems or said:
+        figures["not_written"] = [*said, *problems]
     print_run(figures, out, extra)
-    code = outputs_lost(problems, out, end_of_run(res, out))
-    return max(code, 1) if lost else code
+    return outputs_lost(problems, out, end_of_run(res, out), said)
 
 
-def outputs_lost(problems, out: Output, code: int) -> int:
-    """One line for each output a finished run could not write; the exit status at least 1 then."""
+def recording_lost(res) -> list[str]:
+    """The line of a run's recording that stopped part way (a full disk; the recorder said it on
+    stderr when it happened), or none: for outputs_lost's `said`."""
+    return [res.recording_error] if res is not None and res.recording_error else []
+
+
+def outputs_lost(problems, out: Output, code: int, said=()) -> int:
+    """One line for each output a finished run could not write; the exit status at least 1 then.
+    `said`: outputs lost whose line is on stderr already (recording_lost): counted, not repeated."""
     for line in problems:
         out.error(line)
-    return max(code, 1) if problems else code
+    return max(code, 1) if problems or said else code
 
 
 def print_run(figures: dict, out: Output, extra=None) -> None:

@@ -79,7 +79,7 @@ class DaskEngine:
     """The cases as Dask tasks on `client` (a distributed.Client), results as they finish;
     `cluster`: a cluster started for the run, closed with the engine."""
 
-    def __init__(self, client, cluster=None, name: str = "dask"):
+    def __init__(self, client, cluster=None, name: str = "dask", launcher=None):
         self.client = client
         self.cluster = cluster
         self.name = name
@@ -91,7 +91,7 @@ class DaskEngine:
         # Ctrl-C the workers are killed before closing (a nanny otherwise waits 4 s for a busy one).
         self._pids = list(client.run(os.getpid).values()) if cluster is not None else []
         self._cut_short = False
-        self._launcher = None               # the _QuietLauncher its workers were started with
+        self._launcher = launcher           # the _QuietLauncher its workers were started with (closed here)
         client.run(warm_up)               # each worker's imports now, not in its first case
 
     @property
@@ -382,12 +382,11 @@ def _start_local_cluster(n: int, dashboard: bool, launcher, held) -> DaskEngine 
             cluster.close()
             return None
         name = f"{n} local worker processes" if not dashboard else f"Dask LocalCluster {cluster.scheduler_address}"
-        engine = DaskEngine(client, cluster, name=name)
+        engine = DaskEngine(client, cluster, name=name, launcher=launcher)
     except BaseException:
         with contextlib.suppress(Exception):
             cluster.close()
         raise
-    engine._launcher = launcher
     if dashboard and importlib.util.find_spec("bokeh") is not None:     # without bokeh it serves no page
         engine.dashboard = cluster.dashboard_link
     return engine

@@ -131,7 +131,12 @@ def test_writing_keeps_the_files_owner_and_group(rig_copy):
     path = rig_copy()
     if os.geteuid() == 0:                       # root can give the file to someone else first
         os.chown(path, 4321, 4322)
+    else:                                       # another user can give it another group of theirs
+        others = [g for g in os.getgroups() if g != os.getegid()]
+        assert others, "this test needs root, or a user in two groups: the file's owner must differ from the writer"
+        os.chown(path, -1, others[0])
     owner = os.stat(path).st_uid, os.stat(path).st_gid
+    assert owner != (os.geteuid(), os.getegid())        # (else the check below could not fail)
     write_joint_keys(path, {0: {"zero_ticks": 3000}})
     assert load_rig(path).joints[0].zero_ticks == 3000
     assert (os.stat(path).st_uid, os.stat(path).st_gid) == owner
